@@ -2,7 +2,7 @@
 
 Exit codes: 0 done (also when specs fail; the report says so), 2 bad config
 or usage, 1 a run-time failure (one-line message), 3 with ``--strict`` when
-any spec fails. Bad input never prints a traceback.
+any spec fails, 130 on SIGINT (Ctrl-C), 143 on SIGTERM, 129 on SIGHUP. Bad input never prints a traceback.
 """
 from __future__ import annotations
 
@@ -222,47 +222,44 @@ def _formats(text: str | None, default: list[str]) -> list[str]:
     return list(dict.fromkeys(out))
 
 
-def check_out_dir(out_dir: Path, config_path: str, marks: tuple[str, ...], option: str = "--out") -> None:
-    """Refuse an output folder whose replacement would destroy user files.
+def check_out_dir(out_dir: Path, config_path: str, option: str = "--out") -> Path:
+    """Refuse an output folder whose replacement would lose anything servo-design did not write.
 
     The run replaces ``out_dir`` as a whole once it is complete, so it must be
-    new, empty, or an earlier output (holding one of ``marks``, e.g.
-    results.json), and must contain neither the config nor the working folder.
+    new, empty, or an unchanged earlier output (every entry in its manifest),
+    and must contain neither the config nor the working folder
+    (:func:`servo_design.outputs.check_target`).
     """
-    out = out_dir.resolve()
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"{option}: {out_dir} is a file, expected a folder (it is replaced by the run)")
-    cwd, cfg = Path.cwd().resolve(), Path(config_path).resolve()
-    if out == cwd or out in cwd.parents or out in cfg.parents:
-        what = "the config file" if out in cfg.parents else "the current folder"
-        raise ValueError(f"{option}: {out_dir} holds {what}, expected a separate output folder (it is replaced by "
-                         "the run)")
-    if out.is_dir() and any(out.iterdir()) and not any((out / m).exists() for m in marks):
-        raise ValueError(f"{option}: {out_dir} is a folder without {' or '.join(marks)}, expected a new or empty "
-                         "folder or an earlier output of servo-design (it is replaced by the run)")
+    from .outputs import check_target
+    return check_target(out_dir, option=option, protect=(config_path,))
 
 
 def cmd_run(args) -> int:
     cfg = _load(args.config)
     formats = _formats(args.formats, cfg.report_formats)
     out_dir = Path(args.out) if args.out else Path("reports") / cfg.name
-    check_out_dir(out_dir, args.config, ("results.json",), "--out" if args.out else "output folder (default)")
-    if not args.quiet:
-        for w in cfg.warnings:
-            print(f"warning: {w}", file=sys.stderr)
+    option = "--out" if args.out else "output folder (default)"
+    check_out_dir(out_dir, args.config, option)
+    from .outputs import OutputFolderError, output_lock
     try:
         from .workflow import run
     except ImportError as e:
         _err(f"the run workflow is not available ({e})")
         return EXIT_FAILURE
+    existed = out_dir.is_dir()
     try:
-        result = run(cfg, out_dir=out_dir, formats=formats, progress=not args.quiet)
-    except KeyboardInterrupt:
-        _err("interrupted; no output written")
-        return 130
+        with output_lock(out_dir, option):           # held for the whole run: one writer per folder
+            check_out_dir(out_dir, args.config, option)
+            if not args.quiet:
+                for w in cfg.warnings:
+                    print(f"warning: {w}", file=sys.stderr)
+            result = run(cfg, out_dir=out_dir, formats=formats, progress=not args.quiet)
+    except KeyboardInterrupt as e:
+        _err(_interrupted_run(e, out_dir, existed))
+        return _interrupt_code(e)
     except Exception as e:  # noqa: BLE001 - the CLI boundary: one line, no traceback
         from .config import ConfigError
-        if isinstance(e, ConfigError):
+        if isinstance(e, (ConfigError, OutputFolderError)):
             _err(str(e))
             return EXIT_USAGE
         msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
@@ -282,8 +279,9 @@ def cmd_sweep(args) -> int:
     if args.scheduler is not None and args.executor != "dask":
         raise ValueError("--scheduler: only with --executor dask")
     formats = _formats(args.formats, ["html", "pdf"])
-    if args.out:  # the default reports/<name>-sweep needs the config's name: the sweep layer resolves it
-        check_out_dir(Path(args.out), args.config, ("sweep.json", "cache"))
+    if args.out:  # the default reports/<name>-sweep needs the config's name: the sweep layer checks it
+        check_out_dir(Path(args.out), args.config)
+    from .outputs import OutputFolderError
     try:
         from .sweep import run_sweep
     except ImportError as e:
@@ -291,19 +289,70 @@ def cmd_sweep(args) -> int:
         return EXIT_FAILURE
     try:
         run_sweep(args.config, executor=args.executor, scheduler=args.scheduler, workers=args.workers,
-                  out=args.out, resume=args.resume, progress=not args.quiet, formats=formats)
-    except KeyboardInterrupt:
-        _err("interrupted; finished tasks are kept, continue with --resume")
-        return 130
+                  out=args.out, resume=args.resume, progress=not args.quiet, formats=formats,
+                  option="--out" if args.out else "output folder (default)")
+    except KeyboardInterrupt as e:
+        _err(f"{_interruption(e)}; finished tasks are kept, continue with --resume")
+        return _interrupt_code(e)
     except Exception as e:  # noqa: BLE001 - the CLI boundary
         from .config import ConfigError
-        if isinstance(e, ConfigError):
+        if isinstance(e, (ConfigError, OutputFolderError)):
             _err(str(e))
             return EXIT_USAGE
         msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
         _err(f"sweep failed: {type(e).__name__}{': ' + msg if msg else ''}")
         return EXIT_FAILURE
     return EXIT_OK
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised in the main thread so that the run unwinds as on Ctrl-C."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _interruption(e: BaseException) -> str:
+    import signal
+    signum = e.signum if isinstance(e, Terminated) else signal.SIGINT
+    return "interrupted" if signum == signal.SIGINT else f"interrupted by {signal.Signals(signum).name}"
+
+
+def _interrupted_run(e: BaseException, out_dir: Path, existed: bool) -> str:
+    """The one line of an interrupted run: whether the new output was already in place."""
+    from .outputs import COMMITTED
+    try:
+        done = out_dir.resolve() in COMMITTED
+    except (OSError, RuntimeError):
+        done = False
+    if done:
+        return f"{_interruption(e)} after the new output was in place at {out_dir}"
+    return f"{_interruption(e)}; no output written" + (f", {out_dir} is as it was" if existed else "")
+
+
+def _interrupt_code(e: BaseException) -> int:
+    """128 + the signal number: 130 for SIGINT, 143 for SIGTERM, 129 for SIGHUP."""
+    return 128 + (e.signum if isinstance(e, Terminated) else 2)
+
+
+def _install_signal_handlers() -> None:
+    import signal
+    import threading
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    from .outputs import defer_signal
+
+    def handler(signum, frame):
+        if defer_signal(signum):      # the output swap is under way: raised right after it
+            return
+        # once is enough: a second signal while unwinding must not break the clean-up
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, signal.SIG_IGN)
+        raise Terminated(signum)
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, handler)
 
 
 COMMANDS = {"check": cmd_check, "init": cmd_init, "run": cmd_run, "sweep": cmd_sweep}
@@ -317,6 +366,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as e:  # argparse: usage error (2) or --help/--version (0)
         return int(e.code) if isinstance(e.code, int) else EXIT_USAGE
     from .config import ConfigError
+    import signal
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    _install_signal_handlers()
     try:
         return COMMANDS[args.command](args)
     except ConfigError as e:
@@ -328,9 +380,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as e:  # e.g. init into a read-only folder
         _err(f"{getattr(e, 'filename', '') or ''}: {e.strerror or e}".lstrip(": "))
         return EXIT_FAILURE
-    except KeyboardInterrupt:
-        _err("interrupted")
-        return 130
+    except KeyboardInterrupt as e:
+        _err(_interruption(e))
+        return _interrupt_code(e)
+    finally:          # main() is also called in-process (tests): give the caller its handlers back
+        import threading
+        if threading.current_thread() is threading.main_thread():
+            for sig, h in previous.items():
+                signal.signal(sig, h if h is not None else signal.SIG_DFL)
 
 
 if __name__ == "__main__":

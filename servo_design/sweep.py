@@ -597,7 +597,8 @@ class _SweepProgress:
 
 def run_sweep(path: str | Path, *, executor: str = "processes", scheduler: str | None = None,
               workers: int | None = None, out: str | Path | None = None, resume: bool = False,
-              progress: bool = True, formats: Sequence[str] = ("html", "pdf")) -> SweepResult:
+              progress: bool = True, formats: Sequence[str] = ("html", "pdf"),
+              option: str = "output folder") -> SweepResult:
     """Run a sweep config and write sweep.csv, sweep.json and the summary report atomically.
 
     Every finished task is kept at once in :func:`task_store`; with ``resume``
@@ -605,6 +606,15 @@ def run_sweep(path: str | Path, *, executor: str = "processes", scheduler: str |
     """
     nominal, base, spec, sha = load_sweep(path)
     out_dir = Path(out) if out is not None else Path("reports") / f"{nominal.name}-sweep"
+    from .outputs import check_target, output_lock
+    with output_lock(out_dir, option):            # one writer; refused before any task runs
+        check_target(out_dir, option=option, protect=(path,))
+        return _run_sweep(nominal, base, spec, sha, out_dir, executor=executor, scheduler=scheduler,
+                          workers=workers, resume=resume, progress=progress, formats=formats, option=option)
+
+
+def _run_sweep(nominal, base, spec, sha, out_dir: Path, *, executor, scheduler, workers, resume, progress,
+               formats, option) -> SweepResult:
     variants = make_variants(spec, base)
     store = task_store(out_dir)
     store.mkdir(parents=True, exist_ok=True)
@@ -645,7 +655,7 @@ def run_sweep(path: str | Path, *, executor: str = "processes", scheduler: str |
     prov = {"config_sha256": sha, "versions": _versions(), "seed": spec.seed, "n_variants": len(variants),
             "reused_tasks": len(cached)}
     result = SweepResult(nominal.name, spec.kind, spec, rows, cols, best, stats, prov, warnings)
-    write_sweep_outputs(result, out_dir, store, formats)
+    write_sweep_outputs(result, out_dir, store, formats, option)
     if progress:
         print(f"sweep: {len(variants)} tasks ({len(cached)} reused, {len(todo)} run, "
               f"{sum(not r.get('ok') for r in rows)} failed)")
@@ -679,11 +689,16 @@ def sweep_json(result: SweepResult) -> dict[str, Any]:
         "columns": result.columns, "rows": result.rows})
 
 
-def write_sweep_outputs(result: SweepResult, out_dir: Path, cache: Path, formats: Sequence[str]) -> Path:
-    """Write sweep.csv (+ .parquet if pyarrow), sweep.json, the report and a copy of the tasks; swap in atomically."""
+def write_sweep_outputs(result: SweepResult, out_dir: Path, cache: Path, formats: Sequence[str],
+                        option: str = "output folder") -> Path:
+    """Write sweep.csv (+ .parquet if pyarrow), sweep.json, the report and a copy of the tasks; swap in atomically.
+
+    The folder is replaced only when it holds nothing but an earlier output,
+    unchanged (:func:`servo_design.outputs.atomic_folder`).
+    """
     from .outputs import atomic_folder
     out = Path(out_dir).resolve()
-    with atomic_folder(out) as tmp:
+    with atomic_folder(out, kind="sweep", option=option) as tmp:
         with open(tmp / "sweep.csv", "w", newline="", encoding="utf-8") as fh:
             w = csv.writer(fh)
             w.writerow(result.columns)

@@ -452,7 +452,9 @@ def run(config, out_dir: str | os.PathLike | None = None, formats: Sequence[str]
             raise ValueError(f"formats: {f!r}: expected html and/or pdf")
     out = Path(out_dir) if out_dir is not None else Path("reports") / str(config.name)
     timer = _Timer()
-    with _Progress(progress) as prog:
+    from .outputs import check_target, output_lock
+    with output_lock(out), _Progress(progress) as prog:   # one writer, refused before any work
+        check_target(out, option="output folder")
         result = compute(config, progress=prog, timer=timer)
         prog.stage("Writing outputs and report", total=1)
         write_outputs(result, out, formats=formats, timer=timer)
@@ -1548,17 +1550,14 @@ def write_outputs(result: RunResult, out_dir: str | os.PathLike, formats: Sequen
                   timer: _Timer | None = None) -> Path:
     """Write every output into a temporary sibling of ``out_dir``, then swap it into place.
 
-    An existing ``out_dir`` is moved aside only after the new folder is
-    complete, and deleted after the swap; on any failure the temporary folder
-    is removed and ``out_dir`` is untouched.
+    :func:`servo_design.outputs.atomic_folder`: ``out_dir`` is checked first
+    (it may hold only what an earlier run wrote, unchanged), the new folder
+    gets a manifest and replaces it in one atomic step; on any failure the
+    temporary folder is removed and ``out_dir`` is untouched.
     """
-    out = Path(out_dir).resolve()
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"output folder {out}: is a file, expected a folder (or a new name)")
-    if out == Path.cwd().resolve() or out in Path.cwd().resolve().parents:
-        raise ValueError(f"output folder {out}: is the working folder or above it, expected a folder of its own")
-    from .outputs import atomic_folder
-    with atomic_folder(out) as tmp:
+    from .outputs import atomic_folder, check_target
+    out = check_target(out_dir, option="output folder")
+    with atomic_folder(out, kind="run") as tmp:
         _write_all(result, tmp, formats, timer or _Timer())
     return out
 

@@ -241,7 +241,8 @@ def test_sweep_calls_the_sweep_layer(tmp_path, monkeypatch, capsys):
     assert main(["sweep", "x.yaml", "--executor", "serial", "--workers", "2", "--out", "o", "--resume",
                  "--quiet", "--formats", "html"]) == 0
     assert calls == [("x.yaml", {"executor": "serial", "scheduler": None, "workers": 2, "out": "o", "resume": True,
-                                 "progress": False, "formats": ["html"]})]
+                                 "progress": False, "formats": ["html"],
+                                 "option": "--out"})]
     assert main(["sweep", "x.yaml", "--scheduler", "tcp://127.0.0.1:8786"]) == 2
     assert capsys.readouterr().err == "servo-design: error: --scheduler: only with --executor dask\n"
     assert main(["sweep", "x.yaml", "--executor", "threads"]) == 2

@@ -173,8 +173,9 @@ def _tree(folder: Path) -> dict[str, bytes]:
     ("notes.txt", "--out: notes.txt is a file, expected a folder (it is replaced by the run)"),
     (".", "--out: . holds the config file, expected a separate output folder (it is replaced by the run)"),
     ("..", "--out: .. holds the config file, expected a separate output folder (it is replaced by the run)"),
-    ("data", "--out: data is a folder without {marks}, expected a new or empty folder or an earlier output "
-             "of servo-design (it is replaced by the run)"),
+    ("data", "--out: data holds measurement.csv and no servo-design manifest (.servo-design-manifest.json), "
+             "expected a new or empty folder or an unchanged earlier output of servo-design (it is replaced by the "
+             "run; move those away or choose another folder)"),
 ], ids=["file", "cwd", "parent", "foreign-folder"])
 def test_out_folder_guard(tmp_path, monkeypatch, capsys, command, out, message):
     proj = tmp_path / "proj"
@@ -186,8 +187,7 @@ def test_out_folder_guard(tmp_path, monkeypatch, capsys, command, out, message):
     (proj / "data" / "measurement.csv").write_text("t,x\n0,0\n")
     before = _tree(tmp_path)
     rc, stdout, err = _run_cli([command, "cfg.yaml", "--out", out, "--quiet"], capsys)
-    marks = "results.json" if command == "run" else "sweep.json or cache"
-    assert (rc, stdout, err) == (2, "", f"servo-design: error: {message.format(marks=marks)}\n")
+    assert (rc, stdout, err) == (2, "", f"servo-design: error: {message}\n")
     assert _tree(tmp_path) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["proj"]
 
@@ -222,9 +222,10 @@ def test_default_output_folder_is_guarded_too(tmp_path, monkeypatch, capsys):
     (tmp_path / "reports" / "hardening" / "thesis.tex").write_text("not a report")
     rc, out, err = _run_cli(["run", "cfg.yaml", "--quiet"], capsys)
     assert (rc, out) == (2, "")
-    assert err == ("servo-design: error: output folder (default): reports/hardening is a folder without "
-                   "results.json, expected a new or empty folder or an earlier output of servo-design (it is "
-                   "replaced by the run)\n")
+    assert err == ("servo-design: error: output folder (default): reports/hardening holds thesis.tex and no "
+                   "servo-design manifest (.servo-design-manifest.json), expected a new or empty folder or an "
+                   "unchanged earlier output of servo-design (it is replaced by the run; move those away or choose "
+                   "another folder)\n")
     assert (tmp_path / "reports" / "hardening" / "thesis.tex").read_text() == "not a report"
 
 

@@ -175,9 +175,13 @@ def test_second_good_run_replaces_the_first_cleanly(two_runs, tmp_path, capsys):
     cfg, (good, _), _ = two_runs
     out = tmp_path / "again"
     shutil.copytree(good, out)
-    (out / "stale.txt").write_text("from an older run")
+    before = (out / "results.json").read_bytes()
+    (out / "stale.txt").write_text("a note of the user's")      # not the tool's: the folder is not replaced
+    assert _run(cfg, out) == 2
+    assert (out / "stale.txt").read_text() == "a note of the user's"
+    assert (out / "results.json").read_bytes() == before
+    (out / "stale.txt").unlink()
     assert _run(cfg, out) == 0
-    assert not (out / "stale.txt").exists()
     assert (out / "results.json").is_file() and (out / "report.html").is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["again"]
 

@@ -206,10 +206,21 @@ def test_failed_first_run_leaves_no_folder(done, tmp_path, monkeypatch, no_figur
 def test_rerun_replaces_the_report(done, tmp_path, no_figures):
     res, out = done
     target = tmp_path / "again"
-    target.mkdir()
-    (target / "stale.txt").write_text("old run")
+    wf.write_outputs(res, target, formats=("html", "pdf"))
+    wf.write_outputs(res, target, formats=("html",))      # an earlier output, unchanged: replaced whole
+    assert not (target / "report.pdf").exists() and (target / "report.html").exists()
+    assert sorted(os.listdir(tmp_path)) == ["again"]
+
+
+def test_rerun_refuses_a_folder_with_a_foreign_file(done, tmp_path, no_figures):
+    from servo_design.outputs import OutputFolderError
+    res, _ = done
+    target = tmp_path / "again"
     wf.write_outputs(res, target, formats=("html",))
-    assert not (target / "stale.txt").exists() and (target / "report.html").exists()
+    (target / "stale.txt").write_text("a note of mine")
+    with pytest.raises(OutputFolderError, match="entries servo-design did not write: stale.txt"):
+        wf.write_outputs(res, target, formats=("html",))
+    assert (target / "stale.txt").read_text() == "a note of mine"
     assert sorted(os.listdir(tmp_path)) == ["again"]
 
 
