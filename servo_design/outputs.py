@@ -42,9 +42,11 @@ from typing import Iterator, Sequence
 MANIFEST = ".servo-design-manifest.json"
 MANIFEST_VERSION = 1
 _MAX_LISTED = 5                     # foreign entries named in one error line
-#: Environment hook of the crash-safety tests: SIGKILL this process that many seconds after
-#: the write phase starts (tests/test_reliability_outputs.py). Never set in normal use.
-KILL_HOOK = "SERVO_DESIGN_TEST_KILL_AFTER"
+#: Fault injection for the crash-safety tests (tests/test_reliability_outputs.py), never set in
+#: normal use: ``"KILL@1.5"`` sends this process SIGKILL 1.5 s after the write phase starts,
+#: ``"TERM@after-swap"`` sends SIGTERM at that step of :func:`atomic_folder` (see :data:`FAULT_STAGES`).
+FAULT_HOOK = "SERVO_DESIGN_TEST_SIGNAL"
+FAULT_STAGES = ("before-manifest", "before-swap", "after-swap", "after-aside")
 
 
 class OutputFolderError(ValueError):
@@ -455,14 +457,28 @@ def _critical() -> Iterator[None]:
             signal.raise_signal(signum)
 
 
-def _arm_kill_hook() -> None:
-    delay = os.environ.get(KILL_HOOK)
-    if not delay:
-        return
+def _fault_hook() -> tuple[int, str] | None:
+    text = os.environ.get(FAULT_HOOK)
+    if not text:
+        return None
     import signal
-    t = threading.Timer(float(delay), lambda: os.kill(os.getpid(), signal.SIGKILL))
+    name, _, when = text.partition("@")
+    return int(getattr(signal, f"SIG{name.upper()}")), when
+
+
+def _arm_fault_timer() -> None:
+    hook = _fault_hook()
+    if hook is None or hook[1] in FAULT_STAGES:
+        return
+    t = threading.Timer(float(hook[1]), lambda: os.kill(os.getpid(), hook[0]))
     t.daemon = True
     t.start()
+
+
+def _fault(stage: str) -> None:
+    hook = _fault_hook()
+    if hook is not None and hook[1] == stage:
+        os.kill(os.getpid(), hook[0])
 
 
 @contextlib.contextmanager
@@ -476,25 +492,28 @@ def atomic_folder(out: str | os.PathLike, kind: str = "run", option: str = "outp
     removed and ``out`` is untouched.
     """
     with output_lock(out, option) as target:
-        _arm_kill_hook()
+        _arm_fault_timer()
         tmp = _aside(target, "tmp")
         umask = os.umask(0)
         os.umask(umask)
         tmp.mkdir(mode=0o777 & ~umask)
         try:
             yield tmp
+            _fault("before-manifest")
             write_manifest(tmp, kind)
-            with _critical():
+            with _critical():                   # a SIGTERM now is raised once the old folder is gone
+                _fault("before-swap")
                 check_target(target, option=option)
                 old = swap_in(tmp, target)
                 COMMITTED.add(target)
+                _fault("after-swap")
                 if old == tmp:                  # exchanged: the previous folder sits at tmp's name
                     aside = _aside(target, "old")
                     os.rename(tmp, aside)
                     old = aside
+                if old is not None:
+                    _fault("after-aside")
+                    shutil.rmtree(old, ignore_errors=True)   # a kill here leaves it to the next run's clean-up
         except BaseException:
-            if target not in COMMITTED or tmp.exists():
-                shutil.rmtree(tmp, ignore_errors=True)
+            shutil.rmtree(tmp, ignore_errors=True)
             raise
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)   # a kill here leaves it to the next run's clean-up
