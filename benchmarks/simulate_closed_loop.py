@@ -3,7 +3,7 @@
 The same 1 s, 10 mm closed-loop position step of the default plant (P control,
 Kp = 30 /m, valve command saturated at |u| <= 1), simulated three ways:
 
-* ours: :func:`servo_design.simulate.simulate` (compiled Rosenbrock 2(3), 1 kHz
+* ours: :func:`servo_design.sim.closed_loop.simulate` (compiled Rosenbrock 2(3), 1 kHz
   sampled controller with zero-order hold), default settings (rtol 1e-3,
   Jacobian every 3 steps), also with the Jacobian every step and with rtol 1e-2;
 * python-control: the ``NonlinearIOSystem`` closed loop (``plant.to_iosystem``
@@ -71,7 +71,7 @@ def run(duration: float = 1.0, repeat: int = 20, reference: bool = True) -> dict
     import control as ct
 
     from servo_design.plant import HydraulicServoPlant
-    from servo_design.simulate import StepScenario, rest_state, simulate
+    from servo_design.sim.closed_loop import StepScenario, rest_state, simulate
 
     plant = HydraulicServoPlant()
     scen = StepScenario(duration=duration, start=X_START, size=STEP, t_step=0.0)

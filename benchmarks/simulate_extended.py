@@ -8,7 +8,7 @@ Kp = 30 /m, |u| <= 1) on two extended plants:
 * ``power unit``: fixed pump, relief valve and 2 l accumulator (supply pressure a state,
   7 states).
 
-Each is simulated by :func:`servo_design.simulate.simulate` (compiled Rosenbrock 2(3), 1 kHz
+Each is simulated by :func:`servo_design.sim.closed_loop.simulate` (compiled Rosenbrock 2(3), 1 kHz
 sampled P controller, finite-difference Jacobian of the extended plant) and by
 ``control.input_output_response`` on ``plant.to_iosystem`` closed with a continuous P
 controller (RK45, python-control's default). Prints wall times, the ratio, our real-time
@@ -54,7 +54,7 @@ def run(duration: float = 0.3, repeat: int = 5) -> dict:
     """Run the benchmark; returns the figures per plant (SI, seconds)."""
     import control as ct
 
-    from servo_design.simulate import StepScenario, rest_state, simulate
+    from servo_design.sim.closed_loop import StepScenario, rest_state, simulate
     out = {}
     for name, plant in plants().items():
         scen = StepScenario(duration=duration, start=base.X_START, size=base.STEP, t_step=0.0)

@@ -104,7 +104,7 @@ _NOTES = {
                       "without either, the grid has one load point (`load.force`).",
     "design": "`loop`: {loops}. `measured`: list of {measured}. `controllers`: list of {controllers}.",
     "verification": "`scenarios`: list of mappings with a `type`; the keys per type are below. Values "
-                    "are handed in SI to `servo_design.simulate.make_scenario(type, **values)`.",
+                    "are handed in SI to `servo_design.sim.closed_loop.make_scenario(type, **values)`.",
     "report": "`formats`: list of {formats}. `detail_points`: `all`, `corners` (the four corners of the "
               "grid), `centre`, `none` or a list of `[i, j]` (position index, load index): the "
               "points that get the full set of plots.",

@@ -120,7 +120,7 @@ def _grid_margins(an, lin, local, _SS, _plant_for):
 
 def _nonlinear(cfg, plant, nominal, m) -> dict[str, Any]:
     """Nonlinear scenarios at the centre point with the nominal scheduled controller."""
-    from .simulate import simulate
+    from .sim.closed_loop import simulate
     from .workflow import REFERENCE_STEPS, PointEntry, scenario_for
     from .operating import trim
     from .workflow import grid_axes

@@ -1403,7 +1403,7 @@ def _scenario_kwargs(sc: dict, p: PointEntry, plant, horizon: float = 0.3) -> di
 
 def sensor_from_config(sensor: dict | None):
     """(Sensor, seed) for the simulator from the config's ``verification.sensor`` (SI)."""
-    from .simulate import Sensor
+    from .sim.closed_loop import Sensor
     s = dict(sensor or {})
     pn = float(s.get("pressure_noise", 0.0) or 0.0)
     noise = {"x_p": float(s.get("position_noise", 0.0) or 0.0), "v_p": float(s.get("velocity_noise", 0.0) or 0.0),
@@ -1434,7 +1434,7 @@ def scenario_for(scenario: dict, p: PointEntry, plant, horizon: float = 0.3, sig
     Loop-signal steps become steps of that signal; a load step or hold of a velocity, force or
     pressure loop holds the loop's own reference at its rest value.
     """
-    from .simulate import make_scenario
+    from .sim.closed_loop import make_scenario
     kw = _scenario_kwargs(scenario, p, plant, horizon=horizon)
     if scenario["type"] in ("load_step", "hold") and signal != "x_p":
         kw.update(signal=signal, base=_signal_at_rest(plant, p, signal))
@@ -1443,7 +1443,7 @@ def scenario_for(scenario: dict, p: PointEntry, plant, horizon: float = 0.3, sig
 
 def _simulate(plant, controller, scenario: dict, p: PointEntry, loop: LoopData | None, method,
               sensor=None, signal: str = "x_p") -> ScenarioTrace:
-    from .simulate import simulate
+    from .sim.closed_loop import simulate
     sc = scenario_for(scenario, p, plant, float(loop.step_t[-1]) if loop is not None else 0.3, signal)
     sens, seed = sensor if sensor is not None else (None, 0)
     r = simulate(plant, controller, sc, sensor=sens, seed=seed)
@@ -1511,7 +1511,7 @@ def scenario_label(s: dict, motor: bool = False) -> str:
 
 def _local_checks(plant, lin, designs, points, controllers, warnings, prog):
     """Small nonlinear step of each local design at its own point, within a time budget."""
-    from .simulate import make_scenario, simulate
+    from .sim.closed_loop import make_scenario, simulate
     t0 = time.perf_counter()
     total = len(points) * len(controllers)
     done = 0

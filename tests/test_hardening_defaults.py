@@ -17,7 +17,7 @@ import pytest
 from servo_design.cli import main
 from servo_design.config import load_config
 from servo_design.controller import DiscreteController
-from servo_design.simulate import EndStopScenario, StepScenario, simulate
+from servo_design.sim.closed_loop import EndStopScenario, StepScenario, simulate
 from test_hardening_base import all_numbers_finite, strict_json, write_config
 
 KP = 30.0

@@ -159,7 +159,7 @@ def test_extreme_stiffness_tiny_volumes(tmp_path, capsys):
 
 def test_solver_failure_is_flagged(tmp_path, monkeypatch, capsys):
     # the step limit is the simulator's guard against a hang; force it low for every run of the workflow
-    import servo_design.simulate as sim
+    import servo_design.sim.closed_loop as sim
     monkeypatch.setattr(sim, "simulate", functools.partial(sim.simulate, max_steps=30))
     rc, err, res, report = run_case(tmp_path, {}, capsys)
     assert rc == 0, err
@@ -173,7 +173,7 @@ def test_stiff_plant_direct_simulation_is_finite_or_flagged(tmp_path):
     # the simulator itself on the stiffest plant, from the retracted end (1 mm^3 + 1 mm x A_A of oil)
     from servo_design.config import load_config
     from servo_design.controller import DiscreteController
-    from servo_design.simulate import StepScenario, simulate
+    from servo_design.sim.closed_loop import StepScenario, simulate
     cfg = load_config(write_config(tmp_path, {"cylinder.dead_volume_a": "1e-6 l", "cylinder.dead_volume_b": "1e-6 l",
                                               "lines.a.length": 0, "lines.b.length": 0}))
     plant = cfg.build_plant()

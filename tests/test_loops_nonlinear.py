@@ -34,7 +34,7 @@ from servo_design.design.schedule import design_grid, schedule
 from servo_design.physics.friction import friction_stribeck
 from servo_design.plant import K_ENV, X_ENV
 from servo_design.sim.scenarios import Scenario
-from servo_design.simulate import make_scenario, simulate
+from servo_design.sim.closed_loop import make_scenario, simulate
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 RPM = 2 * np.pi / 60.0
@@ -277,7 +277,7 @@ def test_motor_load_torque_step_is_rejected(motor):
 def test_motor_linear_prediction_of_the_speed_step(motor):
     """The linear prediction (plant linearized at rest, sampled loop) ends where the nonlinear
     run ends: the loop is type 1 in speed on both, so within 1 % of the 100 rpm step."""
-    from servo_design.simulate import linear_prediction
+    from servo_design.sim.closed_loop import linear_prediction
     size = 100 * RPM
     sc = make_scenario("step", size=size, direction="extend", signal="v_p", base=0.0,
                        start=float(motor.lin.positions[0]), duration=0.3)

@@ -22,7 +22,7 @@ from servo_design.operating import trim
 from servo_design.physics import supply as sp
 from servo_design.physics.motor import motor_displacement_per_radian, motor_steady_speed
 from servo_design.plant import HydraulicServoPlant, Lines, bulk_modulus_value
-from servo_design.simulate import Scenario, simulate
+from servo_design.sim.closed_loop import Scenario, simulate
 
 P_ATM = 101325.0
 NO_COULOMB = Friction(viscous=2000.0, coulomb=0.0, static=0.0)

@@ -10,7 +10,7 @@ import pytest
 from servo_design.components import Cylinder, Friction, Supply, Valve
 from servo_design.controller import DiscreteController
 from servo_design.plant import HydraulicServoPlant
-from servo_design.simulate import (EndStopScenario, LoadStepScenario, Scenario, Sensor, StepScenario,
+from servo_design.sim.closed_loop import (EndStopScenario, LoadStepScenario, Scenario, Sensor, StepScenario,
                                    compare_linear, rest_state, simulate)
 
 
@@ -213,7 +213,7 @@ def test_linear_prediction_matches_python_control_and_nonlinear():
     friction slope replaced by the viscous one; without Coulomb friction a small nonlinear step
     agrees with it within 2 % of the step. (With the default Coulomb friction a 10 um step
     sticks: 24 % deviation, physics no linear model holds.)"""
-    from servo_design.simulate import linear_prediction
+    from servo_design.sim.closed_loop import linear_prediction
     plant = HydraulicServoPlant()          # default friction: Coulomb + Stribeck, smoothed
     kp, ts, x_start, step = 30.0, 1e-3, 0.25, 1e-5
     x0, u0, _ = rest_state(plant, x_start)

@@ -11,7 +11,7 @@ import pytest
 from servo_design.controller import SIGNALS, DiscreteController
 from servo_design.plant import HydraulicServoPlant
 from servo_design.sim import kernel as k
-from servo_design.simulate import (RampScenario, Scenario, SineScenario, StepScenario,
+from servo_design.sim.closed_loop import (RampScenario, Scenario, SineScenario, StepScenario,
                                    _pack_controller, make_scenario, plot_simulation, simulate, step_metrics)
 
 
@@ -172,7 +172,7 @@ def test_result_access_and_pandas_fallback(monkeypatch):
 
 
 def test_metrics_with_linear_prediction():
-    from servo_design.simulate import compare_linear
+    from servo_design.sim.closed_loop import compare_linear
     plant = HydraulicServoPlant()
     c = DiscreteController("P", 1e-3, ("r", "x_p"), np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((1, 0)),
                            np.array([[30.0, -30.0]]))

@@ -1,1 +1,1 @@
-"""Nonlinear closed-loop simulation (implementation package of :mod:`servo_design.simulate`)."""
+"""Nonlinear simulation: scenarios (:mod:`.scenarios`), the compiled kernel, the closed loop (:mod:`.closed_loop`)."""

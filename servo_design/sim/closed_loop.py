@@ -20,12 +20,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .controller import SIGNALS, DiscreteController
-from .plant import W_V as _W_V
-from .plant import HydraulicServoPlant
-from .sim import kernel as _k
-from .sim.result import P_ATM, SimulationResult, compare_linear, compute_metrics, plot_simulation, step_metrics
-from .sim.scenarios import (SCENARIOS, EndStopScenario, LoadStepScenario, RampScenario, Scenario,
+from ..controller import SIGNALS, DiscreteController
+from ..plant import W_V as _W_V
+from ..plant import HydraulicServoPlant
+from . import kernel as _k
+from .result import P_ATM, SimulationResult, compare_linear, compute_metrics, plot_simulation, step_metrics
+from .scenarios import (SCENARIOS, EndStopScenario, LoadStepScenario, RampScenario, Scenario,
                             SineScenario, StepScenario, TrajectoryScenario, make_scenario)
 
 __all__ = ["simulate", "rest_state", "linear_prediction", "Sensor", "SimulationResult", "compare_linear",
@@ -106,7 +106,7 @@ def rest_state(plant: HydraulicServoPlant, x_p: float, force: float = 0.0, itera
         Valve command holding the spool at the trimmed ``x_v`` [-].
     converged : bool
     """
-    from .operating import rest_pressures, trim
+    from ..operating import rest_pressures, trim
     try:
         op = trim(plant, float(x_p), F_ext=float(force), max_iter=iterations)
     except (ValueError, ArithmeticError, np.linalg.LinAlgError):
@@ -303,8 +303,8 @@ def linear_prediction(plant: HydraulicServoPlant, controller: DiscreteController
     """
     from scipy.linalg import expm
 
-    from .physics.friction import friction_stribeck_d
-    from .plant import plant_forces
+    from ..physics.friction import friction_stribeck_d
+    from ..plant import plant_forces
     if friction not in ("viscous", "tangent"):
         raise ValueError(f"friction = {friction!r}: expected 'viscous' or 'tangent'")
     stroke, ts, n = plant.stroke, controller.sample_time, plant.n_states
@@ -318,7 +318,7 @@ def linear_prediction(plant: HydraulicServoPlant, controller: DiscreteController
         u0 = x0[4] / plant.valve.gain
     A, B = plant.jacobians(x0, np.array([u0, fext[0]]))
     if friction == "viscous":
-        from .plant import C_S, F_C, F_S, SIGMA, V_E
+        from ..plant import C_S, F_C, F_S, SIGMA, V_E
         th = plant.theta          # the friction the plant uses (a motor's torques sit in the same slots)
         m = float(plant_forces(x0[0], x0[1], x0[2], x0[3], th)[3])
         slope = float(friction_stribeck_d(x0[1], th[SIGMA], th[F_C], th[F_S], th[C_S], th[V_E]))
