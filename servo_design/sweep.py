@@ -436,9 +436,11 @@ def run_tasks(fn: Callable, variants: Sequence[Variant], extra: Any = None, exec
                 on_done(rows[-1])
     elif executor == "processes":
         import concurrent.futures as cf
-        import multiprocessing as mp
+
+        from .procs import worker_pool
         n = workers or max(1, min(len(tasks), os.cpu_count() or 1))
-        with cf.ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn")) as pool:
+        # workers (and so the resource tracker) die with this process: no orphans after a kill -9
+        with worker_pool(n, "spawn") as pool:
             futs = [pool.submit(_call, t) for t in tasks]
             for f in cf.as_completed(futs):
                 rows.append(f.result())

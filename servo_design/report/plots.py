@@ -149,10 +149,12 @@ def make_figures(result, figdir: Path, workers: int | None = None) -> list[Figur
     _JOB_RESULT, _JOBS = result, jobs
     try:
         if workers > 1 and can_fork:
-            from concurrent.futures import ProcessPoolExecutor
             from concurrent.futures.process import BrokenProcessPool
+
+            from ..procs import worker_pool
             try:
-                with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork")) as ex:
+                # workers die with this process: a kill -9 while drawing leaves none behind
+                with worker_pool(workers, "fork") as ex:
                     return list(ex.map(_draw_index, [(i, str(figdir)) for i in range(len(jobs))]))
             except (BrokenProcessPool, OSError):
                 pass  # e.g. no resources for a child: draw serially below
