@@ -1,0 +1,219 @@
+"""No orphaned processes (issue 13, item 3), through the CLI as a user runs it.
+
+Each end-to-end test starts ``servo-design sweep`` or ``run`` with its stdout
+and stderr on pipes, waits until the workers exist, records every descendant
+(pool workers, the multiprocessing resource tracker, Dask workers), sends the
+tool SIGKILL and checks that 5 s later none of the recorded processes is
+alive and both pipes have reached EOF (no descendant still holds them, so a
+script waiting on the tool does not hang). Any process a failing test leaves
+is killed in its cleanup.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+import yaml
+
+from servo_design import procs
+from test_hardening_base import mutated
+
+pytestmark = pytest.mark.skipif(os.name != "posix", reason="SIGKILL of the parent: POSIX")
+
+GRACE_S = 5.0             # the promise: gone within 5 s of the parent's death
+START_TIMEOUT_S = 120.0   # generous: the CI machine may be loaded
+
+
+def _sweep_config(folder: Path, variants: int = 6) -> Path:
+    """The small hardening config (one point, one PID, one step) with a study over the load mass."""
+    cfg = mutated({"report.detail_points": "none"})
+    cfg["sweep"] = {"study": {"parameters": {"load.mass": [f"{300 + 100 * i} kg" for i in range(variants)]}}}
+    p = folder / "sweep.yaml"
+    p.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    return p
+
+
+class _Drain:
+    """Read a pipe to its end in a thread (so that it never fills); ``eof`` is set at EOF."""
+
+    def __init__(self, pipe):
+        self.eof = threading.Event()
+        self.data = bytearray()
+        threading.Thread(target=self._read, args=(pipe,), daemon=True).start()
+
+    def _read(self, pipe):
+        for chunk in iter(lambda: pipe.read1(65536), b""):
+            self.data += chunk
+        self.eof.set()
+
+
+class _Tool:
+    """The CLI in a subprocess with piped stdout/stderr, and the processes it started."""
+
+    def __init__(self, args: list[str], cwd: Path, env: dict[str, str] | None = None):
+        self.proc = subprocess.Popen([sys.executable, "-m", "servo_design.cli", *args], cwd=cwd,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     env={**os.environ, **(env or {})})
+        self.out, self.err = _Drain(self.proc.stdout), _Drain(self.proc.stderr)
+        self.seen: dict[int, psutil.Process] = {}
+
+    def descendants(self) -> list[psutil.Process]:
+        """Every live descendant now; each is also recorded in ``seen``."""
+        try:
+            kids = psutil.Process(self.proc.pid).children(recursive=True)
+        except psutil.NoSuchProcess:
+            return []
+        for k in kids:
+            self.seen.setdefault(k.pid, k)
+        return kids
+
+    def wait_for(self, what: str, ready) -> None:
+        """Poll until ``ready()``; fail (with the tool's stderr) if the tool ends or time runs out."""
+        t0 = time.monotonic()
+        while not ready():
+            if self.proc.poll() is not None:
+                pytest.fail(f"the tool ended (rc {self.proc.returncode}) before {what}: "
+                            f"{self.err.data.decode(errors='replace')[-2000:]}")
+            if time.monotonic() - t0 > START_TIMEOUT_S:
+                pytest.fail(f"no {what} within {START_TIMEOUT_S} s")
+            time.sleep(0.1)
+        self.descendants()
+
+    def kill_and_check(self) -> None:
+        """SIGKILL the tool; assert that within GRACE_S no recorded descendant lives and both pipes hit EOF."""
+        assert self.seen, "no descendant was recorded"
+        os.kill(self.proc.pid, signal.SIGKILL)
+        self.proc.wait()
+        deadline = time.monotonic() + GRACE_S
+        while time.monotonic() < deadline and (_alive(self.seen.values()) or not self._eof()):
+            time.sleep(0.1)
+        alive = [f"{p.pid} {' '.join(p.cmdline())[:120]}" for p in _alive(self.seen.values())]
+        assert not alive, f"alive {GRACE_S} s after the parent's SIGKILL: {alive}"
+        assert self._eof(), "a descendant still holds the caller's stdout or stderr"
+
+    def _eof(self) -> bool:
+        return self.out.eof.is_set() and self.err.eof.is_set()
+
+    def cleanup(self) -> None:
+        """Kill whatever a failing test left behind (only the processes recorded here)."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        for p in _alive(self.seen.values()):
+            try:
+                p.kill()
+            except psutil.Error:
+                pass
+
+
+def _alive(processes) -> list[psutil.Process]:
+    out = []
+    for p in processes:
+        try:
+            # is_running also compares the start time: a reused pid is not ours
+            if p.is_running() and p.status() != psutil.STATUS_ZOMBIE:
+                out.append(p)
+        except psutil.NoSuchProcess:
+            pass
+    return out
+
+
+def _cmdlines(processes) -> list[str]:
+    out = []
+    for p in processes:
+        try:
+            out.append(" ".join(p.cmdline()))
+        except psutil.Error:
+            pass
+    return out
+
+
+@pytest.fixture
+def tools():
+    started: list[_Tool] = []
+    yield lambda *a, **k: started.append(_Tool(*a, **k)) or started[-1]
+    for t in started:
+        t.cleanup()
+
+
+def _sweep_ready(tool: _Tool, out: Path, workers: int):
+    """Ready when the pool workers and the tracker exist and a first task is stored (the others compute)."""
+    from servo_design.sweep import task_store
+    store = task_store(out)
+
+    def ready() -> bool:
+        lines = _cmdlines(tool.descendants())
+        spawned = sum("spawn_main" in c for c in lines)
+        tracker = any("resource_tracker" in c for c in lines)
+        return spawned >= workers and tracker and store.is_dir() and any(store.glob("*.json"))
+    return ready
+
+
+# ---------------------------------------------------------------------------
+# The mechanism itself
+# ---------------------------------------------------------------------------
+def _pool_pdeathsig() -> int:
+    with procs.worker_pool(1, "spawn") as pool:
+        return pool.submit(procs.get_pdeathsig).result(timeout=120)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux only")
+def test_pool_workers_get_pdeathsig_only_from_the_main_thread():
+    """A pool made in the main thread sets SIGKILL as its workers' parent-death signal; one made in
+    another thread does not (that thread's exit would kill the workers). Budget: about 5 s."""
+    assert _pool_pdeathsig() == signal.SIGKILL
+    got = []
+    t = threading.Thread(target=lambda: got.append(_pool_pdeathsig()))
+    t.start()
+    t.join(120)
+    assert got == [0]
+
+
+# ---------------------------------------------------------------------------
+# Through the CLI
+# ---------------------------------------------------------------------------
+@pytest.mark.parametrize("mechanism", ["pdeathsig", "fallback"])
+def test_sweep_processes_kill9_leaves_no_process(tmp_path, tools, mechanism):
+    """``sweep --executor processes``: the spawn workers and the resource tracker die with the
+    parent, and the caller's pipes reach EOF. ``fallback`` switches PR_SET_PDEATHSIG off to
+    test the portable watchdog alone. Budget: about 15 s each (a first task must finish)."""
+    cfg, out = _sweep_config(tmp_path), tmp_path / "out"
+    env = {procs.NO_PDEATHSIG_ENV: "1"} if mechanism == "fallback" else {}
+    tool = tools(["sweep", str(cfg), "--executor", "processes", "--workers", "2", "--out", str(out),
+                  "--quiet", "--formats", "html"], tmp_path, env)
+    tool.wait_for("pool workers with a finished task", _sweep_ready(tool, out, 2))
+    assert any("resource_tracker" in c for c in _cmdlines(tool.seen.values()))
+    tool.kill_and_check()
+
+
+def test_sweep_dask_kill9_leaves_no_process(tmp_path, tools):
+    """``sweep --executor dask`` (LocalCluster): the scheduler and the nannies run in the parent, so
+    they die with it; its worker processes and the resource tracker must follow, and the caller's
+    pipes reach EOF. Budget: about 20 s (a first task must finish)."""
+    pytest.importorskip("dask.distributed")
+    cfg, out = _sweep_config(tmp_path), tmp_path / "out"
+    tool = tools(["sweep", str(cfg), "--executor", "dask", "--workers", "2", "--out", str(out),
+                  "--quiet", "--formats", "html"], tmp_path)
+    tool.wait_for("Dask workers with a finished task", _sweep_ready(tool, out, 2))
+    tool.kill_and_check()
+
+
+def test_run_figure_workers_kill9_leaves_no_process(tmp_path, tools):
+    """``run`` killed while its two forked figure workers draw: they die with the parent and the
+    caller's pipes reach EOF. The test hook SERVO_DESIGN_TEST_WORKER_SLEEP holds the workers in
+    the figure stage so that the kill lands there. Budget: about 15 s (the run's compute first)."""
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(yaml.safe_dump(mutated({}), sort_keys=False))
+    tool = tools(["run", str(cfg), "--out", str(tmp_path / "out"), "--quiet"], tmp_path,
+                 {"SERVO_DESIGN_FIGURE_WORKERS": "2", procs.SLEEP_ENV: "120"})
+    tool.wait_for("two figure workers", lambda: len(tool.descendants()) >= 2)
+    time.sleep(0.5)     # let them reach their initializer (a kill before it is covered by getppid)
+    assert len(tool.descendants()) == 2
+    tool.kill_and_check()
