@@ -142,7 +142,8 @@ def worker_pool(max_workers: int, method: str) -> ProcessPoolExecutor:
 
     Submit from the thread that creates the pool: concurrent.futures starts
     the workers in the submitting thread, and the parent-death signal follows
-    the creating thread.
+    the creating thread. (``max_tasks_per_child`` is not offered: with it the
+    executor's manager thread starts replacement workers.)
 
     Parameters
     ----------

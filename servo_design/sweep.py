@@ -422,6 +422,7 @@ def run_tasks(fn: Callable, variants: Sequence[Variant], extra: Any = None, exec
 
     Dask tasks get explicit unique keys (the variant's content hash) and
     ``pure=False``: ``client.map`` would otherwise merge tasks with equal arguments.
+    No worker outlives this process (``procs.worker_pool``; Dask: see ``_run_dask``).
     """
     if executor not in EXECUTORS:
         raise ValueError(f"--executor {executor!r}: expected one of {', '.join(EXECUTORS)}")
@@ -457,6 +458,8 @@ def _run_dask(tasks, scheduler, workers, on_done):
     if scheduler:
         client = Client(scheduler, timeout="20s")
     else:
+        # the scheduler and the nannies run in this process; each worker exits at EOF on dask's
+        # parent-alive pipe, so a kill -9 of this process leaves none (tests/test_reliability_procs.py)
         cluster = LocalCluster(n_workers=workers or max(1, min(len(tasks), os.cpu_count() or 1)),
                                threads_per_worker=1, processes=True, host="127.0.0.1",
                                dashboard_address=None, silence_logs=40)

@@ -58,7 +58,9 @@ class _Tool:
     """The CLI in a subprocess with piped stdout/stderr, and the processes it started."""
 
     def __init__(self, args: list[str], cwd: Path, env: dict[str, str] | None = None):
-        self.proc = subprocess.Popen([sys.executable, "-m", "servo_design.cli", *args], cwd=cwd,
+        """``args``: the CLI's arguments, or a full command line when it starts with sys.executable."""
+        argv = args if args[:1] == [sys.executable] else [sys.executable, "-m", "servo_design.cli", *args]
+        self.proc = subprocess.Popen(argv, cwd=cwd,
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      env={**os.environ, **(env or {})})
         self.out, self.err = _Drain(self.proc.stdout), _Drain(self.proc.stderr)
@@ -89,16 +91,20 @@ class _Tool:
     def kill_and_check(self) -> None:
         """SIGKILL the tool; assert that within GRACE_S no recorded descendant lives and both pipes hit EOF."""
         assert self.seen, "no descendant was recorded"
-        os.kill(self.proc.pid, signal.SIGKILL)
-        self.proc.wait()
-        deadline = time.monotonic() + GRACE_S
-        while time.monotonic() < deadline and (_alive(self.seen.values()) or not self._eof()):
+        deadline = self.killed_at() + GRACE_S
+        while time.monotonic() < deadline and (_alive(self.seen.values()) or not self.eof()):
             time.sleep(0.1)
         alive = [f"{p.pid} {' '.join(p.cmdline())[:120]}" for p in _alive(self.seen.values())]
         assert not alive, f"alive {GRACE_S} s after the parent's SIGKILL: {alive}"
-        assert self._eof(), "a descendant still holds the caller's stdout or stderr"
+        assert self.eof(), "a descendant still holds the caller's stdout or stderr"
 
-    def _eof(self) -> bool:
+    def killed_at(self) -> float:
+        """SIGKILL the tool now; the monotonic time of the kill."""
+        os.kill(self.proc.pid, signal.SIGKILL)
+        self.proc.wait()
+        return time.monotonic()
+
+    def eof(self) -> bool:
         return self.out.eof.is_set() and self.err.eof.is_set()
 
     def cleanup(self) -> None:
@@ -174,6 +180,53 @@ def test_pool_workers_get_pdeathsig_only_from_the_main_thread():
     t.start()
     t.join(120)
     assert got == [0]
+
+
+def hold_gil(seconds: int, marker: str) -> int:
+    """A task stuck in a compiled call that holds the GIL (libc ``sleep`` through ``ctypes.PyDLL``)."""
+    import ctypes
+    Path(marker).touch()
+    return ctypes.PyDLL(None).sleep(seconds)
+
+
+# a parent that keeps one spawn worker inside hold_gil (argv: the tests folder, seconds, marker)
+_GIL_PARENT = """
+import sys, time
+sys.path.insert(0, sys.argv[1])
+from servo_design.procs import worker_pool
+from test_reliability_procs import hold_gil
+with worker_pool(1, "spawn") as pool:
+    pool.submit(hold_gil, int(sys.argv[2]), sys.argv[3])
+    time.sleep(300)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux only")
+@pytest.mark.parametrize("mechanism", ["pdeathsig", "fallback"])
+def test_a_worker_in_a_gil_holding_call_dies_with_the_parent(tmp_path, tools, mechanism):
+    """A worker inside a compiled call that holds the GIL for CALL_S. PR_SET_PDEATHSIG kills it at
+    once. The fallback alone (a Python thread) cannot run until the call returns: the worker is
+    still alive 5 s after the kill and exits only after the call (the limit documented in
+    docs/hardening.md). Budget: about 5 s (pdeathsig), 15 s (fallback)."""
+    call_s, marker = 10, tmp_path / "in-call"
+    env = {procs.NO_PDEATHSIG_ENV: "1"} if mechanism == "fallback" else {}
+    tool = tools([sys.executable, "-c", _GIL_PARENT, str(Path(__file__).parent), str(call_s), str(marker)],
+                 tmp_path, env)
+    tool.wait_for("the worker inside the call", marker.exists)
+    started = time.monotonic()
+    if mechanism == "pdeathsig":
+        tool.kill_and_check()
+        return
+    killed = tool.killed_at()
+    while time.monotonic() < killed + GRACE_S:
+        time.sleep(0.1)
+    if time.monotonic() < started + call_s - 1:        # the call has not returned yet
+        assert _alive(tool.seen.values()), "the fallback acted inside a GIL-holding call"
+    deadline = started + call_s + GRACE_S
+    while time.monotonic() < deadline and (_alive(tool.seen.values()) or not tool.eof()):
+        time.sleep(0.1)
+    assert not _alive(tool.seen.values()), "the fallback did not act once the call returned"
+    assert tool.eof()
 
 
 # ---------------------------------------------------------------------------
