@@ -16,7 +16,7 @@ import numpy as np
 
 from servo_design.design import DesignSpecs
 from servo_design.design.schedule import check_between_points, design_grid, schedule
-from servo_design.linearize import linearize_grid
+from servo_design.linearization import linearize_grid
 from servo_design.plant import HydraulicServoPlant
 
 

@@ -55,7 +55,7 @@ def run(nx: int = 20, np_: int = 20, repeat: int = 5, loop_points: int | None = 
     """Run the benchmark; returns the printed figures as a dict."""
     import control as ct
 
-    from servo_design.linearize import Scaling, linearize_grid
+    from servo_design.linearization import Scaling, linearize_grid
     from servo_design.plant import HydraulicServoPlant
 
     plant = HydraulicServoPlant()

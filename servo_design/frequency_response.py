@@ -17,7 +17,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from . import plant as pm
-from .linearize import LinearModel, OUTPUT_NAMES, Scaling, output_matrix
+from .linearization import LinearModel, OUTPUT_NAMES, Scaling, output_matrix
 from .operating import OperatingPointResult
 
 __all__ = ["estimate_frequency_response", "compare_frequency_response", "SinestreamInfo"]

@@ -911,8 +911,8 @@ def grid_axes(config) -> tuple[np.ndarray, str, np.ndarray]:
 
 
 def _trim_and_linearize(plant, positions, loads, load_axis):
-    """LinearGrid over positions x loads (servo_design.linearize)."""
-    from .linearize import linearize_grid
+    """LinearGrid over positions x loads (servo_design.linearization)."""
+    from .linearization import linearize_grid
     kw = {"load_pressures": loads} if load_axis == "p_L" else {"load_forces": loads}
     return linearize_grid(plant, positions, outputs=("x_p",), **kw)
 
@@ -1004,7 +1004,7 @@ def _refine(v: np.ndarray) -> np.ndarray:
 
 
 def _trim_and_linearize_kw(plant, positions, kw):
-    from .linearize import linearize_grid
+    from .linearization import linearize_grid
     return linearize_grid(plant, positions, outputs=("x_p",), **kw)
 
 

@@ -16,7 +16,7 @@ from servo_design.components import Line
 from servo_design.design.pid import pressure_feedback_batch
 from servo_design.design.schedule import HP_RATIO, PF_SPECS, _omega_grid, design_grid
 from servo_design.design.specs import DesignSpecs
-from servo_design.linearize import linearize_grid
+from servo_design.linearization import linearize_grid
 from servo_design.plant import HydraulicServoPlant, Lines
 
 SPECS = DesignSpecs(loop="position", measured=("x_p", "p_A", "p_B"), sample_time=1e-3, phase_margin=55.0,

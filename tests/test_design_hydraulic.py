@@ -14,7 +14,7 @@ import pytest
 from servo_design import analysis as an
 from servo_design.config import load_config
 from servo_design.design.schedule import design_grid, schedule
-from servo_design.linearize import linearize_grid
+from servo_design.linearization import linearize_grid
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "industrial-63-36.yaml"
 

@@ -19,7 +19,7 @@ from servo_design.config import load_config
 from servo_design.design import DesignSpecs
 from servo_design.design import pid as pidmod
 from servo_design.design.schedule import check_between_points, design_grid, schedule
-from servo_design.linearize import linearize_grid
+from servo_design.linearization import linearize_grid
 
 SCH = importlib.import_module("servo_design.design.schedule")
 CFG = load_config(Path(__file__).resolve().parents[1] / "configs" / "industrial-63-36.yaml")

@@ -6,7 +6,7 @@ import control as ct
 from servo_design import analysis as an
 from servo_design.design import DesignSpecs, design_p_hydraulic_rule, design_pid
 from servo_design.design import pid as pidmod
-from servo_design.linearize import linearize_grid
+from servo_design.linearization import linearize_grid
 from servo_design.plant import HydraulicServoPlant
 
 PLANT = HydraulicServoPlant()

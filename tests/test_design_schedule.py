@@ -10,7 +10,7 @@ from servo_design.design import DesignSpecs, design_pid
 from servo_design.design import pid as pidmod
 from servo_design.design.schedule import check_between_points, design_grid, schedule
 from servo_design.design.statefeedback import design_lqi
-from servo_design.linearize import linearize_grid
+from servo_design.linearization import linearize_grid
 from servo_design.plant import HydraulicServoPlant
 
 PLANT = HydraulicServoPlant()

@@ -6,7 +6,7 @@ import control as ct
 from servo_design.design import DesignSpecs
 from servo_design.design import statefeedback as sf
 from servo_design.design.models import LinearPoint, as_point
-from servo_design.linearize import linearize_grid
+from servo_design.linearization import linearize_grid
 from servo_design.plant import HydraulicServoPlant
 
 PLANT = HydraulicServoPlant()

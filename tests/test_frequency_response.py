@@ -10,7 +10,7 @@ import pytest
 
 from servo_design.components import Cylinder
 from servo_design.frequency_response import compare_frequency_response, estimate_frequency_response
-from servo_design.linearize import linearize, linearize_grid
+from servo_design.linearization import linearize, linearize_grid
 from servo_design.operating import trim
 from servo_design.plant import HydraulicServoPlant
 

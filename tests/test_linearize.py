@@ -13,7 +13,7 @@ import pytest
 from scipy.io import loadmat
 
 from servo_design.components import Cylinder, Fluid, Friction, Line, Options, Valve
-from servo_design.linearize import (LinearGrid, Scaling, linearize, linearize_grid, linearize_thesis,
+from servo_design.linearization import (LinearGrid, Scaling, linearize, linearize_grid, linearize_thesis,
                                     reduced_models, valve_coefficients)
 from servo_design.operating import trim
 from servo_design.physics.valve import valve_flow_gradients

@@ -17,7 +17,7 @@ from scipy.integrate import solve_ivp
 
 from servo_design.components import Environment, Fluid, Friction, Line, Motor, PowerUnit, Valve
 from servo_design.controller import DiscreteController
-from servo_design.linearize import linearize
+from servo_design.linearization import linearize
 from servo_design.operating import trim
 from servo_design.physics import supply as sp
 from servo_design.physics.motor import motor_displacement_per_radian, motor_steady_speed

@@ -1,7 +1,7 @@
 """Linear models as the design layer reads them.
 
 The design functions accept the linearization layer's ``LinearModel`` /
-``LinearGrid`` (``servo_design.linearize``) duck-typed: anything with ``A``,
+``LinearGrid`` (``servo_design.linearization``) duck-typed: anything with ``A``,
 ``B`` (inputs u_v[, F_ext]), optionally ``scaling``, ``metrics``, state names
 and the trim. :func:`as_point` normalises one model to a :class:`LinearPoint`.
 
@@ -168,7 +168,7 @@ def as_point(model) -> LinearPoint:
 
 
 # ---------------------------------------------------------------------------
-# models at rest straight from the plant (until / besides servo_design.linearize)
+# models at rest straight from the plant (until / besides servo_design.linearization)
 # ---------------------------------------------------------------------------
 def rest_states(plant, x_p, p_L):
     """Approximate rest operating point (x, u) for piston positions and load pressures (broadcast)."""

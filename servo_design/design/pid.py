@@ -22,7 +22,7 @@ import numpy as np
 
 from .. import analysis as an
 from ..controller import DiscreteController
-from ..linearize import hydraulic_mode
+from ..linearization import hydraulic_mode
 from .models import LinearPoint, as_point
 from .specs import Design, DesignSpecs, check_specs
 

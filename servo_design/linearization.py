@@ -42,6 +42,22 @@ FRICTION_MODES = ("viscous", "smoothed", "moving")
 HYSTERESIS_MODES = ("ignore", "smoothed")
 
 
+#: Unit of each named signal of the linear models and simulations (SI; ``-`` dimensionless).
+SIGNAL_UNITS = {"x_p": "m", "v_p": "m/s", "p_A": "Pa", "p_B": "Pa", "p_L": "Pa", "p_S": "Pa", "F_L": "N",
+                "x_v": "-", "v_v": "1/s", "u_v": "-", "F_ext": "N", "r": "m"}
+
+
+def signal_unit(name: str) -> str:
+    """SI unit of a signal or state name (:data:`SIGNAL_UNITS`; line and supply nodes by their prefix)."""
+    if name in SIGNAL_UNITS:
+        return SIGNAL_UNITS[name]
+    if name.startswith("p"):
+        return "Pa"
+    if name.startswith("q"):
+        return "m^3/s"
+    return "?"
+
+
 # --------------------------------------------------------------------------- scaling
 @dataclass(frozen=True)
 class Scaling:
@@ -276,18 +292,36 @@ class LinearModel:
     kind: str = "full"
     hysteresis: str = "ignore"
 
-    def ss(self, name: str = "lin") -> "control.StateSpace":  # noqa: F821
-        """python-control ``StateSpace`` in SI units with named signals."""
-        import control as ct
-        return ct.ss(self.A, self.B, self.C, self.D, states=list(self.states), inputs=list(self.inputs),
-                     outputs=list(self.outputs), name=name)
+    def ss(self, name: str = "lin", scaled: bool = False) -> "control.StateSpace":  # noqa: F821
+        """python-control ``StateSpace`` with named signals; inputs and outputs always in SI.
 
-    def scaled_ss(self, name: str = "lin_scaled") -> "control.StateSpace":  # noqa: F821
-        """``StateSpace`` in scaled units (use this for lqr, margins, balancing)."""
+        Parameters
+        ----------
+        name : str
+        scaled : bool
+            Scale the states only (``x = T_x z``, ``T_x`` = :attr:`Scaling.x`: stroke,
+            reference velocity, supply pressure, ...; states named ``<state>_s``). The
+            transfer functions are the same; the matrices are well conditioned (the SI
+            ones hold entries near 1e10), so ``ct.margin``, ``ct.lqr`` and ``ct.minreal`` on
+            a loop built from it work without further scaling. A controller with SI inputs
+            (``x_p`` [m], ``p_A`` [Pa], ...) closes the loop on it directly.
+
+        Returns
+        -------
+        control.StateSpace
+            With ``signal_units``: the unit of every input and output (and state) signal.
+        """
         import control as ct
-        As, Bs, Cs, Ds = self.scaling.scale(self.A, self.B, self.C, self.D)
-        return ct.ss(As, Bs, Cs, Ds, states=[s + "_s" for s in self.states],
-                     inputs=[s + "_s" for s in self.inputs], outputs=[s + "_s" for s in self.outputs], name=name)
+        A, B, C = self.A, self.B, self.C
+        states = list(self.states)
+        if scaled:
+            tx = self.scaling.x
+            A, B, C = A * tx[None, :] / tx[:, None], B / tx[:, None], C * tx[None, :]
+            states = [s + "_s" for s in states]
+        sys = ct.ss(A, B, C, self.D, states=states, inputs=list(self.inputs), outputs=list(self.outputs), name=name)
+        sys.signal_units = {**{s: signal_unit(s) for s in self.inputs}, **{s: signal_unit(s) for s in self.outputs},
+                            **{s: ("-" if scaled else signal_unit(s0)) for s, s0 in zip(states, self.states)}}
+        return sys
 
     def response(self, omega, input: str = "u_v", output: str = "x_p") -> np.ndarray:
         """Complex frequency response ``output / input`` at ``omega`` [rad/s] (SI), computed scaled."""
@@ -470,18 +504,16 @@ class LinearGrid:
         if not (-n_x <= i < n_x and -n_p <= j < n_p):
             raise ValueError(f"grid index ({i}, {j}): expected within shape {self.shape}")
 
-    def ss(self, i: int, j: int) -> "control.StateSpace":  # noqa: F821
-        """SI ``StateSpace`` of grid point (i, j), built on first request."""
-        self._check(i, j)
-        key = ("si", i % self.shape[0], j % self.shape[1])
-        if key not in self._cache:
-            self._cache[key] = self.model(i, j).ss(name=f"lin_{key[1]}_{key[2]}")
-        return self._cache[key]
+    def ss(self, i: int, j: int, scaled: bool = False) -> "control.StateSpace":  # noqa: F821
+        """``StateSpace`` of grid point (i, j) (see :meth:`LinearModel.ss`), built on first request.
 
-    def scaled_ss(self, i: int, j: int) -> "control.StateSpace":  # noqa: F821
-        """Scaled ``StateSpace`` of grid point (i, j)."""
+        ``scaled=True`` scales the states only; inputs and outputs stay in SI under their names.
+        """
         self._check(i, j)
-        return self.model(i, j).scaled_ss(name=f"lin_scaled_{i}_{j}")
+        key = ("scaled" if scaled else "si", i % self.shape[0], j % self.shape[1])
+        if key not in self._cache:
+            self._cache[key] = self.model(i, j).ss(name=f"lin_{key[1]}_{key[2]}", scaled=scaled)
+        return self._cache[key]
 
     def model(self, i: int, j: int) -> LinearModel:
         """:class:`LinearModel` of grid point (i, j)."""
