@@ -234,8 +234,9 @@ def test_outputs_and_names():
         linearize(plant, op, outputs=("Q_A",))
     with pytest.raises(ValueError, match="grid shape"):
         linearize(plant, trim(plant, POS, p_L=0.0))
-    scaled = lm.scaled_ss()
-    assert scaled.input_labels == ["u_v_s", "F_ext_s"]
+    scaled = lm.ss(scaled=True)              # states scaled only: signals keep their SI names and units
+    assert scaled.input_labels == ["u_v", "F_ext"] and scaled.state_labels[0] == "x_p_s"
+    assert scaled.signal_units["x_p"] == "m" and scaled.signal_units["F_ext"] == "N"
 
 
 def test_scaled_and_si_give_same_physical_answer():
@@ -245,7 +246,7 @@ def test_scaled_and_si_give_same_physical_answer():
     g_scaled = lm.response(w)                          # computed on scaled matrices, returned in SI
     g_direct = np.array([lm.C[0] @ np.linalg.solve(1j * wi * np.eye(6) - lm.A, lm.B[:, 0]) for wi in w])
     np.testing.assert_allclose(g_scaled, g_direct, rtol=1e-9)
-    g_ct_scaled = ct.frequency_response(lm.scaled_ss()[0, 0], w).complex.ravel() * lm.scaling.y[0]
+    g_ct_scaled = ct.frequency_response(lm.ss(scaled=True)[0, 0], w).complex.ravel()
     np.testing.assert_allclose(g_ct_scaled, g_direct, rtol=1e-9)
     # python-control's frequency response of the raw SI realization is off by up to ~1 % here
     g_ct_si = ct.frequency_response(lm.ss()[0, 0], w).complex.ravel()
@@ -363,7 +364,7 @@ def test_reduced_models():
     tf5 = red.fifth_order((2, 0))
     lo, hi = red.band[0][2, 0], red.band[1][2, 0]
     w = np.exp(np.linspace(np.log(lo), np.log(hi), 60))
-    full = ct.frequency_response(grid.scaled_ss(2, 0)[0, 0], w).complex.ravel() * grid.scaling.y[0]
+    full = ct.frequency_response(grid.ss(2, 0, scaled=True)[0, 0], w).complex.ravel()
     red5 = ct.frequency_response(tf5, w).complex.ravel()
     assert red.dev5_db[2, 0] == pytest.approx(np.max(np.abs(20 * np.log10(np.abs(red5 / full)))), rel=1e-6)
     # symmetric cylinder, fast valve: the 3rd-order model is close below omega_h/2

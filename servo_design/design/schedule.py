@@ -315,6 +315,28 @@ class GridDesign:
             raise ValueError(f"method = {method!r}: expected one of {', '.join(self.methods)}")
         return self.methods[method]
 
+    def controller_ss(self, method: str, i: int, j: int) -> "ct.StateSpace":
+        """The sampled controller of ``method`` at grid point (i, j) as a python-control ``StateSpace``.
+
+        Deviation form: inputs ``w - w0`` named as :attr:`MethodGrid.inputs` (``r``, then the
+        measured signals, SI), output ``u_v - u0`` [-], sample time ``specs.sample_time``:
+        ``z[k+1] = Ad z + Bd (w - w0)``, ``u_v = u0 + Cd z + Dd (w - w0)``. With ``G`` the plant
+        from ``u_v`` to the measured signals (ZOH-discretized), ``-K[:, 1:] * G`` is the loop
+        broken at the valve input, for ``ct.margin`` and ``ct.stability_margins``.
+        """
+        import control as ct
+        mg = self[method]
+        n1, n2 = mg.Ad.shape[:2]
+        if not (-n1 <= i < n1 and -n2 <= j < n2):
+            raise ValueError(f"grid index ({i}, {j}): expected within shape {(n1, n2)}")
+        nz = mg.Ad.shape[-1]
+        sys = ct.ss(mg.Ad[i, j], mg.Bd[i, j], mg.Cd[i, j], mg.Dd[i, j], self.specs.sample_time,
+                    inputs=list(mg.inputs), outputs=["u_v"], states=[f"z{k}" for k in range(nz)],
+                    name=f"{method}_{i % n1}_{j % n2}")
+        from ..linearization import signal_unit
+        sys.signal_units = {s: signal_unit(s) for s in list(mg.inputs) + ["u_v"]}
+        return sys
+
     def report(self, method=None) -> list[str]:
         """Every spec failure, one line per point and spec, plus the worst case per method."""
         lines = []
