@@ -277,20 +277,11 @@ def test_out_on_a_symlink_loop_is_one_line(project, tmp_path):
 
 
 # --- the torture test -------------------------------------------------------------------------------------
-def test_sigkill_at_any_moment_leaves_a_complete_report(project, tmp_path):
-    """SIGKILL ``run`` at 20 random moments of its write phase and at every step of the swap (budget ~4 min).
-
-    After each kill ``out`` holds a complete report, old or new (or nothing on a first run). Left-overs
-    of the killed run are removed by the next one.
-    """
-    root, _, base = project
-    figures = {p.name for p in (base / "figures").iterdir()}
-    timings = strict_json((base / "timings.json").read_text())
-    write_phase = sum(v for k, v in timings.items() if k == "figures" or k.startswith(("results.json", "report")))
-    rng = random.Random(13)
-    moments = [f"KILL@{rng.uniform(0.0, 1.1 * write_phase):.3f}" for _ in range(20)]
-    moments += [f"KILL@{stage}" for stage in outputs.FAULT_STAGES]
-    out = _fresh(project, tmp_path, with_report=False)
+def _torture_lane(project, lane: Path, moments: list[str], figures: set[str]) -> set[str]:
+    """Run and SIGKILL ``run`` at each moment in one folder; returns which states were seen after the kills."""
+    base = project[2]
+    lane.mkdir()
+    out = _fresh(project, lane, with_report=False)
     seen = set()
     for k, hook in enumerate(moments):
         first_run = k % 6 == 0 or hook == "KILL@before-swap"
@@ -299,7 +290,7 @@ def test_sigkill_at_any_moment_leaves_a_complete_report(project, tmp_path):
         elif not out.exists():
             shutil.copytree(base, out)
         before = _assert_complete(out, figures) if out.exists() else None
-        r = _cli(["run", "cfg.yaml", "--out", "out", "--quiet"], tmp_path, hook=hook)
+        r = _cli(["run", "cfg.yaml", "--out", "out", "--quiet"], lane, hook=hook)
         assert r.returncode in (-9, 0), (hook, r.returncode, r.stderr)
         if out.exists():
             after = _assert_complete(out, figures)
@@ -307,7 +298,28 @@ def test_sigkill_at_any_moment_leaves_a_complete_report(project, tmp_path):
         else:
             assert first_run, f"{hook}: the previous report is gone"
             seen.add("none")
-    assert {"old", "new"} <= seen
-    r = _cli(["run", "cfg.yaml", "--out", "out", "--quiet", "--formats", "html"], tmp_path)
+    r = _cli(["run", "cfg.yaml", "--out", "out", "--quiet", "--formats", "html"], lane)
     assert r.returncode == 0, r.stderr
-    assert sorted(os.listdir(tmp_path)) == ["cfg.yaml", "out"]      # every left-over cleaned
+    assert sorted(os.listdir(lane)) == ["cfg.yaml", "out"]      # every left-over cleaned
+    return seen
+
+
+def test_sigkill_at_any_moment_leaves_a_complete_report(project, tmp_path):
+    """SIGKILL ``run`` at 20 random moments of its write phase and at every step of the swap.
+
+    After each kill ``out`` holds a complete report, old or new (or nothing on a first run). Left-overs
+    of the killed run are removed by the next one. Two lanes run side by side (budget ~2 min on two cores).
+    """
+    from concurrent.futures import ThreadPoolExecutor
+    base = project[2]
+    figures = {p.name for p in (base / "figures").iterdir()}
+    timings = strict_json((base / "timings.json").read_text())
+    write_phase = sum(v for k, v in timings.items() if k == "figures" or k.startswith(("results.json", "report")))
+    rng = random.Random(13)
+    moments = [f"KILL@{rng.uniform(0.0, 1.1 * write_phase):.3f}" for _ in range(20)]
+    moments += [f"KILL@{stage}" for stage in outputs.FAULT_STAGES]
+    lanes = [moments[0::2], moments[1::2]]
+    with ThreadPoolExecutor(2) as ex:
+        seen = set().union(*ex.map(lambda k: _torture_lane(project, tmp_path / f"lane{k}", lanes[k], figures),
+                                   range(2)))
+    assert {"old", "new"} <= seen
