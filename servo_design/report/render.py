@@ -128,6 +128,7 @@ def build_context(result, figures) -> dict[str, Any]:
         "fig": secs,
         "details": details,
         "param_groups": groups,
+        "param_columns": split_columns(list(groups.items())),
         "grid_text": f"{nx} positions x {nl} {'load pressures' if result.load_axis == 'p_L' else 'load forces'}",
         "positions_mm": [v * 1e3 for v in result.grid["positions"]],
         "loads_disp": [v * load_unit[1] for v in result.grid["loads"]],
@@ -136,6 +137,21 @@ def build_context(result, figures) -> dict[str, Any]:
         "img": _img_data,
         "point_text": lambda p: _point_text(p, result.load_axis),
     }
+
+
+def split_columns(groups: list[tuple[str, list]]) -> list[list[tuple[str, list]]]:
+    """``groups`` (name, rows) in order, cut into two consecutive columns of about equal height.
+
+    A group's height is its rows plus its header and the gap below it; the cut
+    minimises the taller column (the balance a CSS multi-column box would
+    find, without its layout cost).
+    """
+    if len(groups) < 2:
+        return [groups, []]
+    heights = [len(rows) + 2 for _, rows in groups]
+    total = sum(heights)
+    cut = min(range(1, len(groups)), key=lambda k: max(sum(heights[:k]), total - sum(heights[:k])))
+    return [groups[:cut], groups[cut:]]
 
 
 def _point_text(p, load_axis: str) -> str:

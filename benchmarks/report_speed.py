@@ -1,0 +1,146 @@
+"""Benchmark: the report stages of the main job, seconds per figure and per PDF page.
+
+Computes the result of the main-job config once (``workflow.compute``, cached
+as a pickle for the later rounds), then times, on that result:
+
+- ``plots.make_figures`` (the two forked workers of a normal run): wall time
+  and CPU time (this process and its children) per figure;
+- ``render.render_report(..., formats=("pdf",))`` (WeasyPrint render + write):
+  wall and CPU time per PDF page.
+
+With ``--baseline REV`` the same measurement runs on a checkout of REV
+(``git worktree add``) in alternating rounds with the working tree, and the
+ratios baseline / current are printed. Timings on a loaded machine are
+noisy: the CPU times and the ratio of alternating rounds are the steadier
+figures. No assertion: this is a measurement.
+
+Usage::
+
+    python benchmarks/report_speed.py [CONFIG] [--rounds N] [--baseline REV] [--keep DIR]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pickle
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT = ROOT / "configs" / "industrial-63-36.yaml"
+
+
+def _cpu() -> float:
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def measure(config: str, cache: str | None, out: str | None) -> dict:
+    """One round in this process: figures and PDF of the (cached) result of ``config``."""
+    from servo_design.config import load_config
+    from servo_design.report import plots, render
+    from servo_design.workflow import compute
+    if cache and Path(cache).exists():
+        with open(cache, "rb") as fh:
+            result = pickle.load(fh)
+    else:
+        result = compute(load_config(config))
+        if cache:
+            with open(cache, "wb") as fh:
+                pickle.dump(result, fh)
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(out) if out else Path(tmp)
+        figdir = folder / "figures"
+        figdir.mkdir(parents=True, exist_ok=True)
+        w0, c0 = time.perf_counter(), _cpu()
+        figs = plots.make_figures(result, figdir)
+        w1, c1 = time.perf_counter(), _cpu()
+        render.render_report(result, figs, folder, formats=("pdf",))
+        w2, c2 = time.perf_counter(), _cpu()
+        from pypdf import PdfReader
+        pages = len(PdfReader(str(folder / "report.pdf")).pages)
+        png_bytes = sum((folder / f.file).stat().st_size for f in figs)
+        pdf_bytes = (folder / "report.pdf").stat().st_size
+    return {"n_figures": len(figs), "n_pages": pages, "fig_wall": w1 - w0, "fig_cpu": c1 - c0,
+            "pdf_wall": w2 - w1, "pdf_cpu": c2 - c1, "png_MB": png_bytes / 1e6, "pdf_MB": pdf_bytes / 1e6}
+
+
+def _worker(src: Path, config: str, cache: str, out: str | None = None) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(src))
+    cmd = [sys.executable, str(Path(__file__).resolve()), config, "--worker", "--cache", cache]
+    if out:
+        cmd += ["--keep", out]
+    r = subprocess.run(cmd, env=env, cwd=str(src), capture_output=True, text=True)
+    if r.returncode:
+        raise SystemExit(f"worker on {src} failed:\n{r.stderr[-3000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _best(rounds: list[dict]) -> dict:
+    keys = ("fig_wall", "fig_cpu", "pdf_wall", "pdf_cpu")
+    return {**rounds[0], **{k: min(r[k] for r in rounds) for k in keys}}
+
+
+def _print(name: str, m: dict) -> None:
+    nf, npg = m["n_figures"], m["n_pages"]
+    print(f"  {name}: {nf} figures, {npg} PDF pages, PNGs {m['png_MB']:.2f} MB, PDF {m['pdf_MB']:.2f} MB")
+    print(f"    figures  {m['fig_wall']:6.2f} s wall = {m['fig_wall'] / nf:.3f} s/figure "
+          f"(CPU {m['fig_cpu']:6.2f} s = {m['fig_cpu'] / nf:.3f} s/figure)")
+    print(f"    PDF      {m['pdf_wall']:6.2f} s wall = {m['pdf_wall'] / npg:.3f} s/page   "
+          f"(CPU {m['pdf_cpu']:6.2f} s = {m['pdf_cpu'] / npg:.3f} s/page)")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("config", nargs="?", default=str(DEFAULT))
+    ap.add_argument("--rounds", type=int, default=2, help="alternating rounds (best of them is printed)")
+    ap.add_argument("--baseline", metavar="REV", help="also measure a checkout of REV, side by side")
+    ap.add_argument("--keep", metavar="DIR", help="write the figures and report.pdf of the last round here")
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--cache", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    config = str(Path(args.config).resolve())
+    if args.worker:
+        print(json.dumps(measure(config, args.cache, args.keep)))
+        return 0
+
+    with tempfile.TemporaryDirectory() as tmp:
+        versions = {"current": ROOT}
+        base_dir = None
+        if args.baseline:
+            base_dir = Path(tmp) / "base"
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q", str(base_dir),
+                            args.baseline], check=True)
+            versions = {f"baseline {args.baseline}": base_dir, "current": ROOT}
+        try:
+            rounds: dict[str, list] = {k: [] for k in versions}
+            for i in range(max(1, args.rounds)):
+                for k, src in versions.items():
+                    keep = args.keep if (k == "current" and i == args.rounds - 1) else None
+                    rounds[k].append(_worker(src, config, str(Path(tmp) / f"{abs(hash(k))}.pkl"), keep))
+                    print(f"round {i + 1} {k}: figures {rounds[k][-1]['fig_wall']:.2f} s, "
+                          f"PDF {rounds[k][-1]['pdf_wall']:.2f} s", flush=True)
+        finally:
+            if base_dir is not None:
+                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base_dir)])
+    print(f"{Path(config).name}: best of {args.rounds} round(s)")
+    best = {k: _best(v) for k, v in rounds.items()}
+    for k, m in best.items():
+        _print(k, m)
+    if len(best) == 2:
+        (kb, b), (_, c) = best.items()
+        print(f"  ratio {kb} / current:")
+        for what, key, unit in (("figures", "fig", "n_figures"), ("PDF", "pdf", "n_pages")):
+            rw = (b[f"{key}_wall"] / b[unit]) / (c[f"{key}_wall"] / c[unit])
+            rc = (b[f"{key}_cpu"] / b[unit]) / (c[f"{key}_cpu"] / c[unit])
+            print(f"    {what:8s} per {'figure' if key == 'fig' else 'page'}: {rw:5.1f} x wall, {rc:5.1f} x CPU; "
+                  f"stage total {b[f'{key}_wall'] / c[f'{key}_wall']:5.1f} x wall")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
