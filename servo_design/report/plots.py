@@ -1,9 +1,16 @@
 """Figures of the design report, drawn from a :class:`~servo_design.workflow.RunResult`.
 
 Every function here only reads result data (no simulation, no design, no
-physics): the workflow evaluated every curve already. Figures are PNG
-(WeasyPrint renders SVG about 30x slower) at :data:`DPI`, in engineering units
-(mm, bar, l/min, Hz, kN).
+physics): the workflow evaluated every curve already. Figures are RGB PNG
+(WeasyPrint renders SVG about 30x slower, and splits an alpha channel into a
+second image) in engineering units (mm, bar, l/min, Hz, kN), drawn for print:
+:data:`WIDTH` is the text width of the A4 page, so the PDF shows them at 100 %
+and :data:`DPI` pixels per inch (the stylesheet's ``image-resolution``).
+
+Speed: no layout engine (fixed margins in inches, :func:`_adjust`; titles at a
+fixed height), and a figure of the same kind and shape is reused within a
+process (:func:`_figure`: its axes and ticks stay, the data artists go), so the
+detail-point figures after the first skip creating axes and ticks.
 """
 from __future__ import annotations
 
@@ -18,8 +25,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
 
-DPI = 120
-WIDTH = 7.4  # figure width [in]: fits an A4 page with margins at 100 %
+DPI = 150            # pixels per inch of the PNGs, for print (report.css: image-resolution)
+WIDTH = 186 / 25.4   # figure width [in]: the text width of the A4 page (210 mm - 2 x 12 mm margins)
+PNG_COMPRESS = 3     # zlib level: within 3 % of the size at 6, about 30 % faster
 
 CONTROLLER_LABELS = {"pid": "PID", "pi": "PI", "p": "P", "lqi": "LQI", "lqr": "LQR",
                      "state_feedback": "State feedback"}
@@ -27,7 +35,9 @@ COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b")
 
 plt.rcParams.update({"font.size": 8.5, "axes.titlesize": 9, "axes.labelsize": 8.5, "legend.fontsize": 7.5,
                      "xtick.labelsize": 7.5, "ytick.labelsize": 7.5, "axes.grid": True, "grid.alpha": 0.3,
-                     "lines.linewidth": 1.3, "figure.dpi": DPI})
+                     "lines.linewidth": 1.3, "figure.dpi": DPI,
+                     # a title at a fixed height: matplotlib otherwise measures the tick labels at every draw
+                     "axes.titley": 1.0})
 
 L_PER_MIN = 60000.0  # m^3/s -> l/min
 
@@ -42,6 +52,69 @@ class FigureRef:
     file: str
     caption: str
     point: int | None = None
+
+
+#: Figures kept for reuse in this process, by kind and shape (see :func:`_figure`).
+_REUSE: dict[tuple, Any] = {}
+
+
+def _figure(kind: str | None, nrows: int, ncols: int, height: float, **subplot_kw):
+    """(figure, axes array nrows x ncols) of width :data:`WIDTH` and ``height`` inches, not in pyplot.
+
+    With a ``kind``, the figure of the same kind and shape drawn before in this
+    process comes back with its axes, ticks and scales kept and its data
+    artists, legends and labels removed; axis limits autoscale again unless the
+    caller sets them. A figure function that reuses must set everything that
+    it varies on every call (it does: each one draws from scratch on the axes).
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    key = (kind, nrows, ncols, round(height, 4), tuple(sorted(subplot_kw.items())))
+    if kind is not None and key in _REUSE:
+        fig, axs = _REUSE[key]
+        for leg in list(fig.legends):
+            leg.remove()
+        for t in list(fig.texts):
+            t.remove()
+        for ax in axs.flat:
+            _clear_data(ax)
+        return fig, axs
+    fig = Figure(figsize=(WIDTH, height), dpi=DPI)
+    FigureCanvasAgg(fig)
+    axs = fig.subplots(nrows, ncols, squeeze=False, **subplot_kw)
+    if kind is not None:
+        _REUSE[key] = (fig, axs)
+    return fig, axs
+
+
+def _clear_data(ax) -> None:
+    """Remove what a figure function adds to ``ax`` (lines, patches, collections, texts, legend,
+    titles and labels), keep the axes, ticks and scales, and let the limits autoscale again."""
+    from matplotlib.transforms import Bbox
+    for group in (ax.lines, ax.patches, ax.collections, ax.texts, ax.images):
+        for a in list(group):
+            a.remove()
+    if ax.get_legend() is not None:
+        ax.get_legend().remove()
+    ax.set_title("")
+    ax.set_xlabel("")
+    ax.set_ylabel("")
+    ax.set_axis_on()
+    ax.dataLim.set(Bbox.null())
+    ax.ignore_existing_data_limits = True
+    ax.set_autoscale_on(True)
+    ax.relim()
+
+
+def _save_png(fig, path: Path) -> None:
+    """Draw ``fig`` and write it as an RGB PNG at :data:`DPI` (no alpha channel: an opaque white
+    figure gains nothing from it, and WeasyPrint would split it into a second image)."""
+    from PIL import Image
+    fig.set_dpi(DPI)
+    fig.canvas.draw()
+    rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
+    Image.fromarray(np.ascontiguousarray(rgb), "RGB").save(path, format="PNG", dpi=(DPI, DPI),
+                                                            compress_level=PNG_COMPRESS)
 
 
 def _adjust(fig, l=0.6, r=0.1, b=0.5, t=0.3, wspace=0.3, hspace=0.5):
@@ -111,8 +184,7 @@ def _draw(job, figdir) -> FigureRef:
     args = tuple(res.details[a] if fn in (fig_bode, fig_loci, fig_steps) else a for a in args)
     fig = fn(res, *args)
     name = f"{fid}.png"
-    fig.savefig(Path(figdir) / name, dpi=DPI)
-    plt.close(fig)
+    _save_png(fig, Path(figdir) / name)
     return FigureRef(fid, section, title, f"figures/{name}", caption, point)
 
 
@@ -264,7 +336,7 @@ def fig_pass_fail(result):
     nc = max(len(result.controllers), 1)
     x, y, xl, yl = _axes_info(result)
     nx, nl = result.shape
-    fig, axs = plt.subplots(1, nc, figsize=(WIDTH, 2.3 if nl == 1 else 2.8), squeeze=False)
+    fig, axs = _figure(None, 1, nc, 2.3 if nl == 1 else 2.8)
     cmap = ListedColormap(["#d9534f", "#5cb85c"])
     summary = {r["controller"]: r for r in result.summary()}
     for ax, c in zip(axs[0], result.controllers):
@@ -296,7 +368,7 @@ def fig_pass_fail(result):
 # ---------------------------------------------------------------------------
 def fig_valve(result):
     c = result.curves
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(WIDTH, 2.9))
+    fig, ((a1, a2),) = _figure(None, 1, 2, 2.9)
     for k, (lev, q) in enumerate(zip(c.valve_pq_levels, c.valve_pq_Q_L)):
         a1.plot(c.valve_pq_p_L / 1e5, q * L_PER_MIN, color=COLORS[k % 6], label=f"x_v = {lev * 100:.0f} %")
         a1.plot(c.valve_pq_p_L / 1e5, -np.asarray(q)[::-1] * L_PER_MIN, color=COLORS[k % 6], ls=":", lw=1)
@@ -316,7 +388,7 @@ def fig_valve(result):
 
 def fig_fluid_friction(result):
     c = result.curves
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(WIDTH, 2.7))
+    fig, ((a1, a2),) = _figure(None, 1, 2, 2.7)
     a1.plot(c.bulk_p / 1e5, c.bulk_E / 1e9, color=COLORS[0], label=c.bulk_model)
     a1.set_xlabel("pressure p [bar]")
     a1.set_ylabel("effective bulk modulus E' [GPa]")
@@ -341,7 +413,7 @@ def fig_fluid_friction(result):
 # maps
 # ---------------------------------------------------------------------------
 def fig_hydraulic_maps(result):
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(WIDTH, 2.8))
+    fig, ((a1, a2),) = _figure(None, 1, 2, 2.8)
     _map(a1, result, _grid_values(result, lambda p: p.natural_frequency_hz), "omega_h / 2 pi [Hz]", fmt="{:.1f}")
     a1.set_title("Hydraulic natural frequency f_h")
     _map(a2, result, _grid_values(result, lambda p: p.damping_ratio), "zeta_h [-]", cmap="magma", fmt="{:.3g}")
@@ -359,7 +431,7 @@ def fig_design_maps(result):
     nc = max(len(result.controllers), 1)
     nl = result.shape[1]
     h = (2.0 if nl == 1 else 2.3) * nc + 0.3
-    fig, axs = plt.subplots(nc, 3, figsize=(WIDTH, h), squeeze=False)
+    fig, axs = _figure(None, nc, 3, h)
     for r, c in enumerate(result.controllers):
         for k, (key, lab, fn, fmt) in enumerate(_DESIGN_COLS):
             Z = _grid_values(result, lambda p: fn(p.designs[c]) if c in p.designs else None)
@@ -377,7 +449,7 @@ def fig_schedule(result, c):
     names = [n for n in tab if not _constant(tab[n])] or list(tab)[:1]
     ncol = min(3, len(names))
     nrow = int(np.ceil(len(names) / ncol))
-    fig, axs = plt.subplots(nrow, ncol, figsize=(WIDTH, 2.2 * nrow + 0.2), squeeze=False)
+    fig, axs = _figure("schedule", nrow, ncol, 2.2 * nrow + 0.2)
     x, y, xl, yl = _axes_info(result)
     unit = "bar" if result.load_axis == "p_L" else "kN"
     sym = "p_L" if result.load_axis == "p_L" else "F"
@@ -439,7 +511,7 @@ def _gain_unit(name: str) -> str:
 # detail points
 # ---------------------------------------------------------------------------
 def fig_bode(result, d):
-    fig, (am, ap) = plt.subplots(2, 1, figsize=(WIDTH, 3.7), sharex=True)
+    fig, ((am,), (ap,)) = _figure("bode", 2, 1, 3.7, sharex=True)
     for k, (c, L) in enumerate(d.loops.items()):
         col = COLORS[k % 6]
         am.semilogx(L.freq_hz, L.mag_db, color=col, label=clabel(c))
@@ -477,7 +549,7 @@ def fig_bode(result, d):
 
 
 def fig_loci(result, d):
-    fig, (ar, az) = plt.subplots(1, 2, figsize=(WIDTH, 3.5))
+    fig, ((ar, az),) = _figure("loci", 1, 2, 3.5)
     lim_pts = []
     for k, (c, L) in enumerate(d.loops.items()):
         col = COLORS[k % 6]
@@ -557,7 +629,7 @@ def fig_steps(result, d):
     for tr in d.traces:
         by_sc.setdefault(tr.label, []).append(tr)
     if not by_sc:  # no nonlinear run: show the linear unit steps
-        fig, ax = plt.subplots(figsize=(WIDTH, 2.6))
+        fig, ((ax,),) = _figure("steps_linear", 1, 1, 2.6)
         for k, (c, L) in enumerate(d.loops.items()):
             ax.plot(L.step_t * 1e3, L.step_y, "--", color=COLORS[k % 6], label=f"{clabel(c)} linear")
         ax.set_xlabel("time [ms]")
@@ -569,7 +641,7 @@ def fig_steps(result, d):
     legend_h = 0.5
     supply = any(getattr(tr, "p_S", None) is not None for tr in d.traces)
     ncol = 3 if supply else 2
-    fig, axs = plt.subplots(n, ncol, figsize=(WIDTH, 2.2 * n + 0.2 + legend_h), squeeze=False)
+    fig, axs = _figure("steps", n, ncol, 2.2 * n + 0.2 + legend_h)
     for r, (lab, trs) in enumerate(by_sc.items()):
         ax, au = axs[r][:2]
         sig = getattr(trs[0], "signal", "x_p")
