@@ -203,3 +203,70 @@ def test_number_formatting():
                           "saturation_time_s": 0.004})
     assert cells["rise_ms"] == "12.3" and cells["error_um"] == "2"
     assert cells["flags"] == "cavitation, saturated 4 ms"
+
+
+def test_pdf_css_has_no_multicolumn_layout(rendered):
+    """WeasyPrint lays out tables in a CSS multi-column box ~10x slower: the stylesheet (as inlined in
+    the report) and the markup use none; the parameter tables sit in a two-cell table instead."""
+    from servo_design.report.render import TEMPLATES
+    _, _, folder, _ = rendered
+    html = (folder / "report.html").read_text(encoding="utf-8")
+    css = (TEMPLATES / "report.css").read_text(encoding="utf-8")
+    for text in (css, html):
+        text = re.sub(r"/\*.*?\*/", "", text, flags=re.S)        # comments aside
+        assert not re.search(r"column-(count|width|span|fill)\s*:|(?<![\w-])columns\s*:", text)
+    assert 'class="params"' in html and 'class="param-columns"' in html
+    assert html.count('<table class="params">') == len({r["section"] for r in _result().parameter_table})
+
+
+def test_parameter_columns_are_balanced_and_keep_the_order():
+    from servo_design.report.render import split_columns
+    groups = [(f"g{k}", [None] * n) for k, n in enumerate((17, 2, 12, 14, 2, 5, 2, 5, 5))]
+    left, right = split_columns(groups)
+    assert left + right == groups
+    h = [sum(len(r) + 2 for _, r in col) for col in (left, right)]
+    assert abs(h[0] - h[1]) <= 12
+    assert split_columns(groups[:1]) == [groups[:1], []]
+
+
+def test_figures_are_sized_for_print(rendered):
+    """Every PNG is RGB (no alpha channel for WeasyPrint to split), as wide as the A4 text width at
+    plots.DPI (150-200 dpi) and no taller than the printed figure may be, and the stylesheet shows it
+    at that resolution (100 %, no rescaling)."""
+    from PIL import Image
+    from servo_design.report import plots
+    from servo_design.report.render import TEMPLATES
+    _, figs, folder, _ = rendered
+    assert 150 <= plots.DPI <= 200
+    assert abs(plots.WIDTH * 25.4 - (210 - 2 * 12)) < 0.5          # the @page text width [mm]
+    css = (TEMPLATES / "report.css").read_text(encoding="utf-8")
+    assert f"image-resolution: {plots.DPI}dpi" in css and "size: A4; margin: 14mm 12mm" in css
+    for f in figs:
+        with Image.open(folder / f.file) as im:
+            assert im.mode == "RGB", f.file
+            assert im.size[0] == round(plots.WIDTH * plots.DPI), (f.file, im.size)
+            assert im.size[1] <= 235 / 25.4 * plots.DPI, (f.file, im.size)   # the print max-height
+            assert im.info["dpi"][0] == pytest.approx(plots.DPI, abs=0.1)
+
+
+def test_reused_figures_draw_as_fresh_ones(tmp_path):
+    """A detail figure drawn on a reused figure (its axes and ticks kept) is pixel-identical to one
+    drawn fresh, and no figure has a layout engine."""
+    from PIL import Image
+    from servo_design.report import plots
+    res = _result()
+
+    def png(fig, name):
+        assert fig.get_layout_engine() is None
+        plots._save_png(fig, tmp_path / name)
+        with Image.open(tmp_path / name) as im:
+            return np.asarray(im).copy()
+    for fn in (plots.fig_bode, plots.fig_loci, plots.fig_steps):
+        plots._REUSE.clear()
+        png(fn(res, res.details[0]), "first.png")
+        reused = png(fn(res, res.details[1]), "reused.png")
+        plots._REUSE.clear()
+        fresh = png(fn(res, res.details[1]), "fresh.png")
+        assert reused.shape == fresh.shape and np.array_equal(reused, fresh), fn.__name__
+    for fn, args in ((plots.fig_pass_fail, ()), (plots.fig_design_maps, ()), (plots.fig_schedule, ("pid",))):
+        assert fn(res, *args).get_layout_engine() is None

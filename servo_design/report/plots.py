@@ -112,9 +112,9 @@ def _save_png(fig, path: Path) -> None:
     from PIL import Image
     fig.set_dpi(DPI)
     fig.canvas.draw()
-    rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
-    Image.fromarray(np.ascontiguousarray(rgb), "RGB").save(path, format="PNG", dpi=(DPI, DPI),
-                                                            compress_level=PNG_COMPRESS)
+    w, h = fig.canvas.get_width_height(physical=True)
+    rgb = Image.frombuffer("RGBA", (w, h), fig.canvas.buffer_rgba(), "raw", "RGBA", 0, 1).convert("RGB")
+    rgb.save(path, format="PNG", dpi=(DPI, DPI), compress_level=PNG_COMPRESS)
 
 
 def _adjust(fig, l=0.6, r=0.1, b=0.5, t=0.3, wspace=0.3, hspace=0.5):
@@ -319,13 +319,16 @@ def _map(ax, result, Z, label, cmap="viridis", fail=None, fmt="{:.3g}"):
         for i, j in zip(*np.nonzero(fail)):
             ax.add_patch(plt.Rectangle((ex[i], ey[j]), ex[i + 1] - ex[i], ey[j + 1] - ey[j], fill=False,
                                        hatch="///", edgecolor="#d62728", lw=0))
-    if nx * nl <= 40 and nx <= 7 and ax.get_position().width * ax.figure.get_figwidth() / nx > 0.28:
+    if nx * nl <= 40 and nx <= 7:
+        # the values in the cells, in a font that fits the cell width (digits are ~0.62 em wide)
+        texts = [["n/a" if not np.isfinite(Z[i, j]) else fmt.format(Z[i, j]) for j in range(nl)] for i in range(nx)]
+        cell_pt = ax.get_position().width * ax.figure.get_figwidth() * 72 / nx
+        size = min(6.5, 0.8 * cell_pt / (0.62 * max(len(t) for row in texts for t in row)))
         norm = (Z - vmin) / (vmax - vmin)
-        for i in range(nx):
+        for i in range(nx) if size >= 4.5 else ():
             for j in range(nl):
-                txt = "n/a" if not np.isfinite(Z[i, j]) else fmt.format(Z[i, j])
                 dark = np.isfinite(norm[i, j]) and norm[i, j] < 0.45
-                ax.text(x[i], y[j], txt, ha="center", va="center", fontsize=6.5,
+                ax.text(x[i], y[j], texts[i][j], ha="center", va="center", fontsize=size,
                         color="white" if dark else "black")
 
 
