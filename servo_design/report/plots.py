@@ -320,12 +320,14 @@ def _map(ax, result, Z, label, cmap="viridis", fail=None, fmt="{:.3g}"):
             ax.add_patch(plt.Rectangle((ex[i], ey[j]), ex[i + 1] - ex[i], ey[j + 1] - ey[j], fill=False,
                                        hatch="///", edgecolor="#d62728", lw=0))
     if nx * nl <= 40 and nx <= 7:
-        # the values in the cells, in a font that fits the cell width (digits are ~0.62 em wide)
+        # the values in the cells, in a font that fits the cell width (DejaVu Sans: digits 0.64 em,
+        # a point 0.32 em), none below 5 pt
         texts = [["n/a" if not np.isfinite(Z[i, j]) else fmt.format(Z[i, j]) for j in range(nl)] for i in range(nx)]
         cell_pt = ax.get_position().width * ax.figure.get_figwidth() * 72 / nx
-        size = min(6.5, 0.8 * cell_pt / (0.62 * max(len(t) for row in texts for t in row)))
+        em = max(sum(0.32 if ch in ".,:;" else 0.64 for ch in t) for row in texts for t in row)
+        size = min(6.5, 0.85 * cell_pt / em)
         norm = (Z - vmin) / (vmax - vmin)
-        for i in range(nx) if size >= 4.5 else ():
+        for i in range(nx) if size >= 5.0 else ():
             for j in range(nl):
                 dark = np.isfinite(norm[i, j]) and norm[i, j] < 0.45
                 ax.text(x[i], y[j], texts[i][j], ha="center", va="center", fontsize=size,
@@ -417,11 +419,11 @@ def fig_fluid_friction(result):
 # ---------------------------------------------------------------------------
 def fig_hydraulic_maps(result):
     fig, ((a1, a2),) = _figure(None, 1, 2, 2.8)
+    _adjust(fig, l=0.6, r=0.75, b=0.5, t=0.3, wspace=0.6)   # first: _map sizes the cell labels to the cells
     _map(a1, result, _grid_values(result, lambda p: p.natural_frequency_hz), "omega_h / 2 pi [Hz]", fmt="{:.1f}")
     a1.set_title("Hydraulic natural frequency f_h")
     _map(a2, result, _grid_values(result, lambda p: p.damping_ratio), "zeta_h [-]", cmap="magma", fmt="{:.3g}")
     a2.set_title("Hydraulic damping ratio zeta_h")
-    _adjust(fig, l=0.6, r=0.75, b=0.5, t=0.3, wspace=0.6)
     return fig
 
 
@@ -435,6 +437,8 @@ def fig_design_maps(result):
     nl = result.shape[1]
     h = (2.0 if nl == 1 else 2.3) * nc + 0.3
     fig, axs = _figure(None, nc, 3, h)
+    # first: _map fits the cell labels to the cells; one y label per row (the panels share the axes)
+    _adjust(fig, l=0.6, r=0.6, b=0.5, t=0.3, wspace=0.5, hspace=0.75)
     for r, c in enumerate(result.controllers):
         for k, (key, lab, fn, fmt) in enumerate(_DESIGN_COLS):
             Z = _grid_values(result, lambda p: fn(p.designs[c]) if c in p.designs else None)
@@ -442,7 +446,8 @@ def fig_design_maps(result):
                                 else 0.0) > 0
             _map(axs[r, k], result, Z, lab, fail=fail, fmt=fmt)
             axs[r, k].set_title(f"{clabel(c)}: {lab.split(' [')[0]}")
-    _adjust(fig, l=0.6, r=0.6, b=0.5, t=0.3, wspace=0.85, hspace=0.75)
+            if k:
+                axs[r, k].set_ylabel("")
     return fig
 
 
