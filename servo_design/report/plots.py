@@ -37,7 +37,9 @@ plt.rcParams.update({"font.size": 8.5, "axes.titlesize": 9, "axes.labelsize": 8.
                      "xtick.labelsize": 7.5, "ytick.labelsize": 7.5, "axes.grid": True, "grid.alpha": 0.3,
                      "lines.linewidth": 1.3, "figure.dpi": DPI,
                      # a title at a fixed height: matplotlib otherwise measures the tick labels at every draw
-                     "axes.titley": 1.0})
+                     "axes.titley": 1.0,
+                     # glyphs as designed (hinting snaps them to a screen's pixel grid): for print, ~10 % faster
+                     "text.hinting": "no_hinting", "text.hinting_factor": 1})
 
 L_PER_MIN = 60000.0  # m^3/s -> l/min
 
