@@ -240,7 +240,9 @@ def test_figures_are_sized_for_print(rendered):
     assert 150 <= plots.DPI <= 200
     assert abs(plots.WIDTH * 25.4 - (210 - 2 * 12)) < 0.5          # the @page text width [mm]
     css = (TEMPLATES / "report.css").read_text(encoding="utf-8")
-    assert f"image-resolution: {plots.DPI}dpi" in css and "size: A4; margin: 14mm 12mm" in css
+    assert f"body.design figure img {{ image-resolution: {plots.DPI}dpi; }}" in css
+    assert "size: A4; margin: 14mm 12mm" in css
+    assert '<body class="design">' in (folder / "report.html").read_text(encoding="utf-8")
     for f in figs:
         with Image.open(folder / f.file) as im:
             assert im.mode == "RGB", f.file
