@@ -473,6 +473,12 @@ def fig_schedule(result, c):
         ax.set_xlabel(xl)
         ax.set_ylabel(f"{name} [{_gain_unit(name)}]")
         ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4), useOffset=False)
+        if len(x) <= 6:     # ticks at the grid positions (one position: one tick, not five crowded ones)
+            ax.set_xticks(x, _tick_labels(x))
+        else:               # (a reused figure may hold the fixed ticks of an earlier call)
+            from matplotlib.ticker import AutoLocator, ScalarFormatter
+            ax.xaxis.set_major_locator(AutoLocator())
+            ax.xaxis.set_major_formatter(ScalarFormatter())
     for k in range(len(names), nrow * ncol):
         axs[k // ncol, k % ncol].axis("off")
     h, lab = axs[0, 0].get_legend_handles_labels()
