@@ -10,13 +10,14 @@ as a pickle for the later rounds), then times, on that result:
 
 With ``--baseline REV`` the same measurement runs on a checkout of REV
 (``git worktree add``) in alternating rounds with the working tree, and the
-ratios baseline / current are printed. Timings on a loaded machine are
+ratios baseline / current are printed. ``--whole`` adds one whole run
+(``workflow.run``, YAML to report) per version and prints its stage times. Timings on a loaded machine are
 noisy: the CPU times and the ratio of alternating rounds are the steadier
 figures. No assertion: this is a measurement.
 
 Usage::
 
-    python benchmarks/report_speed.py [CONFIG] [--rounds N] [--baseline REV] [--keep DIR]
+    python benchmarks/report_speed.py [CONFIG] [--rounds N] [--baseline REV] [--whole] [--keep DIR]
 """
 from __future__ import annotations
 
@@ -69,11 +70,24 @@ def measure(config: str, cache: str | None, out: str | None) -> dict:
             "pdf_wall": w2 - w1, "pdf_cpu": c2 - c1, "png_MB": png_bytes / 1e6, "pdf_MB": pdf_bytes / 1e6}
 
 
-def _worker(src: Path, config: str, cache: str, out: str | None = None) -> dict:
+def whole_run(config: str) -> dict:
+    """One whole run of ``config`` (YAML to report) in this process: its stage times and total."""
+    from servo_design.config import load_config
+    from servo_design.workflow import run
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        res = run(load_config(config), out_dir=Path(tmp) / "out", progress=False)
+        total = time.perf_counter() - t0
+    return {"total": total, **{k: float(v) for k, v in res.timings.items()}}
+
+
+def _worker(src: Path, config: str, cache: str, out: str | None = None, whole: bool = False) -> dict:
     env = dict(os.environ, PYTHONPATH=str(src))
     cmd = [sys.executable, str(Path(__file__).resolve()), config, "--worker", "--cache", cache]
     if out:
         cmd += ["--keep", out]
+    if whole:
+        cmd += ["--whole"]
     r = subprocess.run(cmd, env=env, cwd=str(src), capture_output=True, text=True)
     if r.returncode:
         raise SystemExit(f"worker on {src} failed:\n{r.stderr[-3000:]}")
@@ -100,12 +114,13 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=2, help="alternating rounds (best of them is printed)")
     ap.add_argument("--baseline", metavar="REV", help="also measure a checkout of REV, side by side")
     ap.add_argument("--keep", metavar="DIR", help="write the figures and report.pdf of the last round here")
+    ap.add_argument("--whole", action="store_true", help="also one whole run (YAML to report) per version")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--cache", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     config = str(Path(args.config).resolve())
     if args.worker:
-        print(json.dumps(measure(config, args.cache, args.keep)))
+        print(json.dumps(whole_run(config) if args.whole else measure(config, args.cache, args.keep)))
         return 0
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -124,6 +139,7 @@ def main(argv=None) -> int:
                     rounds[k].append(_worker(src, config, str(Path(tmp) / f"{abs(hash(k))}.pkl"), keep))
                     print(f"round {i + 1} {k}: figures {rounds[k][-1]['fig_wall']:.2f} s, "
                           f"PDF {rounds[k][-1]['pdf_wall']:.2f} s", flush=True)
+            wholes = {k: _worker(src, config, "", whole=True) for k, src in versions.items()} if args.whole else {}
         finally:
             if base_dir is not None:
                 subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base_dir)])
@@ -139,6 +155,13 @@ def main(argv=None) -> int:
             rc = (b[f"{key}_cpu"] / b[unit]) / (c[f"{key}_cpu"] / c[unit])
             print(f"    {what:8s} per {'figure' if key == 'fig' else 'page'}: {rw:5.1f} x wall, {rc:5.1f} x CPU; "
                   f"stage total {b[f'{key}_wall'] / c[f'{key}_wall']:5.1f} x wall")
+    for k, w in wholes.items():
+        print(f"  whole run, {k}: " + ", ".join(f"{n} {v:.2f} s" for n, v in w.items() if n != "total")
+              + f"; total {w['total']:.2f} s")
+    if len(wholes) == 2:
+        (kb, b), (_, c) = wholes.items()
+        print(f"  whole run ratio {kb} / current: {b['total'] / c['total']:.2f} x "
+              f"(figures {b['figures'] / c['figures']:.1f} x, report pdf {b['report pdf'] / c['report pdf']:.1f} x)")
     return 0
 
 
