@@ -10,7 +10,10 @@ as a pickle for the later rounds), then times, on that result:
 
 With ``--baseline REV`` the same measurement runs on a checkout of REV
 (``git worktree add``) in alternating rounds with the working tree, and the
-ratios baseline / current are printed. ``--whole`` adds one whole run
+ratios baseline / current are printed. Then the PDF step alone is compared
+A/B in this one process: WeasyPrint renders and writes each version's
+report.html in turn (the PDF depends on the HTML only), which cancels most of
+the load of a shared machine. ``--whole`` adds one whole run
 (``workflow.run``, YAML to report) per version and prints its stage times. Timings on a loaded machine are
 noisy: the CPU times and the ratio of alternating rounds are the steadier
 figures. No assertion: this is a measurement.
@@ -60,7 +63,7 @@ def measure(config: str, cache: str | None, out: str | None) -> dict:
         w0, c0 = time.perf_counter(), _cpu()
         figs = plots.make_figures(result, figdir)
         w1, c1 = time.perf_counter(), _cpu()
-        render.render_report(result, figs, folder, formats=("pdf",))
+        render.render_report(result, figs, folder, formats=("html", "pdf"))
         w2, c2 = time.perf_counter(), _cpu()
         from pypdf import PdfReader
         pages = len(PdfReader(str(folder / "report.pdf")).pages)
@@ -68,6 +71,27 @@ def measure(config: str, cache: str | None, out: str | None) -> dict:
         pdf_bytes = (folder / "report.pdf").stat().st_size
     return {"n_figures": len(figs), "n_pages": pages, "fig_wall": w1 - w0, "fig_cpu": c1 - c0,
             "pdf_wall": w2 - w1, "pdf_cpu": c2 - c1, "png_MB": png_bytes / 1e6, "pdf_MB": pdf_bytes / 1e6}
+
+
+def pdf_ab(htmls: dict[str, Path], n: int) -> dict[str, dict]:
+    """WeasyPrint render + write of each HTML in turn, ``n`` times: best CPU and wall time, pages."""
+    import logging
+
+    import weasyprint
+    logging.getLogger("weasyprint").setLevel(logging.ERROR)
+    logging.getLogger("fontTools").setLevel(logging.ERROR)
+    weasyprint.HTML(string="<p>warm-up</p>").write_pdf()
+    texts = {k: p.read_text(encoding="utf-8") for k, p in htmls.items()}
+    out: dict[str, dict] = {k: {"cpu": float("inf"), "wall": float("inf")} for k in htmls}
+    for _ in range(n):
+        for k, html in texts.items():
+            w0, c0 = time.perf_counter(), _cpu()
+            doc = weasyprint.HTML(string=html, base_url=str(htmls[k].parent)).render()
+            doc.write_pdf()
+            w1, c1 = time.perf_counter(), _cpu()
+            out[k] = {"cpu": min(out[k]["cpu"], c1 - c0), "wall": min(out[k]["wall"], w1 - w0),
+                      "pages": len(doc.pages)}
+    return out
 
 
 def whole_run(config: str) -> dict:
@@ -133,12 +157,16 @@ def main(argv=None) -> int:
             versions = {f"baseline {args.baseline}": base_dir, "current": ROOT}
         try:
             rounds: dict[str, list] = {k: [] for k in versions}
+            keeps: dict[str, str] = {}
             for i in range(max(1, args.rounds)):
                 for k, src in versions.items():
-                    keep = args.keep if (k == "current" and i == args.rounds - 1) else None
+                    keep = args.keep if (k == "current" and args.keep) else str(Path(tmp) / f"out{list(versions).index(k)}")
+                    keeps[k] = keep
                     rounds[k].append(_worker(src, config, str(Path(tmp) / f"{abs(hash(k))}.pkl"), keep))
                     print(f"round {i + 1} {k}: figures {rounds[k][-1]['fig_wall']:.2f} s, "
                           f"PDF {rounds[k][-1]['pdf_wall']:.2f} s", flush=True)
+            ab = pdf_ab({k: Path(v) / "report.html" for k, v in keeps.items()}, max(3, args.rounds)) \
+                if len(versions) == 2 else {}
             wholes = {k: _worker(src, config, "", whole=True) for k, src in versions.items()} if args.whole else {}
         finally:
             if base_dir is not None:
@@ -155,6 +183,15 @@ def main(argv=None) -> int:
             rc = (b[f"{key}_cpu"] / b[unit]) / (c[f"{key}_cpu"] / c[unit])
             print(f"    {what:8s} per {'figure' if key == 'fig' else 'page'}: {rw:5.1f} x wall, {rc:5.1f} x CPU; "
                   f"stage total {b[f'{key}_wall'] / c[f'{key}_wall']:5.1f} x wall")
+    if ab:
+        print(f"  PDF A/B in one process (WeasyPrint render + write of each version's report.html, "
+              f"alternating, best of {max(3, args.rounds)}):")
+        for k, m in ab.items():
+            print(f"    {k}: {m['cpu']:6.2f} s CPU = {m['cpu'] / m['pages']:.3f} s/page, {m['wall']:6.2f} s wall = "
+                  f"{m['wall'] / m['pages']:.3f} s/page ({m['pages']} pages)")
+        (kb, b), (_, c) = ab.items()
+        print(f"    ratio per page: {(b['cpu'] / b['pages']) / (c['cpu'] / c['pages']):.1f} x CPU, "
+              f"{(b['wall'] / b['pages']) / (c['wall'] / c['pages']):.1f} x wall")
     for k, w in wholes.items():
         print(f"  whole run, {k}: " + ", ".join(f"{n} {v:.2f} s" for n, v in w.items() if n != "total")
               + f"; total {w['total']:.2f} s")
