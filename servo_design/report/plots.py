@@ -1,9 +1,16 @@
 """Figures of the design report, drawn from a :class:`~servo_design.workflow.RunResult`.
 
 Every function here only reads result data (no simulation, no design, no
-physics): the workflow evaluated every curve already. Figures are PNG
-(WeasyPrint renders SVG about 30x slower) at :data:`DPI`, in engineering units
-(mm, bar, l/min, Hz, kN).
+physics): the workflow evaluated every curve already. Figures are RGB PNG
+(WeasyPrint renders SVG about 30x slower, and splits an alpha channel into a
+second image) in engineering units (mm, bar, l/min, Hz, kN), drawn for print:
+:data:`WIDTH` is the text width of the A4 page, so the PDF shows them at 100 %
+and :data:`DPI` pixels per inch (the stylesheet's ``image-resolution``).
+
+Speed: no layout engine (fixed margins in inches, :func:`_adjust`; titles at a
+fixed height), and a figure of the same kind and shape is reused within a
+process (:func:`_figure`: its axes and ticks stay, the data artists go), so the
+detail-point figures after the first skip creating axes and ticks.
 """
 from __future__ import annotations
 
@@ -18,8 +25,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
 
-DPI = 120
-WIDTH = 7.4  # figure width [in]: fits an A4 page with margins at 100 %
+DPI = 150            # pixels per inch of the PNGs, for print (report.css: image-resolution)
+WIDTH = 186 / 25.4   # figure width [in]: the text width of the A4 page (210 mm - 2 x 12 mm margins)
+PNG_COMPRESS = 3     # zlib level: within 3 % of the size at 6, about 30 % faster
 
 CONTROLLER_LABELS = {"pid": "PID", "pi": "PI", "p": "P", "lqi": "LQI", "lqr": "LQR",
                      "state_feedback": "State feedback"}
@@ -27,7 +35,11 @@ COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b")
 
 plt.rcParams.update({"font.size": 8.5, "axes.titlesize": 9, "axes.labelsize": 8.5, "legend.fontsize": 7.5,
                      "xtick.labelsize": 7.5, "ytick.labelsize": 7.5, "axes.grid": True, "grid.alpha": 0.3,
-                     "lines.linewidth": 1.3, "figure.dpi": DPI})
+                     "lines.linewidth": 1.3, "figure.dpi": DPI,
+                     # a title at a fixed height: matplotlib otherwise measures the tick labels at every draw
+                     "axes.titley": 1.0,
+                     # glyphs as designed (hinting snaps them to a screen's pixel grid): for print, ~10 % faster
+                     "text.hinting": "no_hinting", "text.hinting_factor": 1})
 
 L_PER_MIN = 60000.0  # m^3/s -> l/min
 
@@ -42,6 +54,69 @@ class FigureRef:
     file: str
     caption: str
     point: int | None = None
+
+
+#: Figures kept for reuse in this process, by kind and shape (see :func:`_figure`).
+_REUSE: dict[tuple, Any] = {}
+
+
+def _figure(kind: str | None, nrows: int, ncols: int, height: float, **subplot_kw):
+    """(figure, axes array nrows x ncols) of width :data:`WIDTH` and ``height`` inches, not in pyplot.
+
+    With a ``kind``, the figure of the same kind and shape drawn before in this
+    process comes back with its axes, ticks and scales kept and its data
+    artists, legends and labels removed; axis limits autoscale again unless the
+    caller sets them. A figure function that reuses must set everything that
+    it varies on every call (it does: each one draws from scratch on the axes).
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    key = (kind, nrows, ncols, round(height, 4), tuple(sorted(subplot_kw.items())))
+    if kind is not None and key in _REUSE:
+        fig, axs = _REUSE[key]
+        for leg in list(fig.legends):
+            leg.remove()
+        for t in list(fig.texts):
+            t.remove()
+        for ax in axs.flat:
+            _clear_data(ax)
+        return fig, axs
+    fig = Figure(figsize=(WIDTH, height), dpi=DPI)
+    FigureCanvasAgg(fig)
+    axs = fig.subplots(nrows, ncols, squeeze=False, **subplot_kw)
+    if kind is not None:
+        _REUSE[key] = (fig, axs)
+    return fig, axs
+
+
+def _clear_data(ax) -> None:
+    """Remove what a figure function adds to ``ax`` (lines, patches, collections, texts, legend,
+    titles and labels), keep the axes, ticks and scales, and let the limits autoscale again."""
+    from matplotlib.transforms import Bbox
+    for group in (ax.lines, ax.patches, ax.collections, ax.texts, ax.images):
+        for a in list(group):
+            a.remove()
+    if ax.get_legend() is not None:
+        ax.get_legend().remove()
+    ax.set_title("")
+    ax.set_xlabel("")
+    ax.set_ylabel("")
+    ax.set_axis_on()
+    ax.dataLim.set(Bbox.null())
+    ax.ignore_existing_data_limits = True
+    ax.set_autoscale_on(True)
+    ax.relim()
+
+
+def _save_png(fig, path: Path) -> None:
+    """Draw ``fig`` and write it as an RGB PNG at :data:`DPI` (no alpha channel: an opaque white
+    figure gains nothing from it, and WeasyPrint would split it into a second image)."""
+    from PIL import Image
+    fig.set_dpi(DPI)
+    fig.canvas.draw()
+    w, h = fig.canvas.get_width_height(physical=True)
+    rgb = Image.frombuffer("RGBA", (w, h), fig.canvas.buffer_rgba(), "raw", "RGBA", 0, 1).convert("RGB")
+    rgb.save(path, format="PNG", dpi=(DPI, DPI), compress_level=PNG_COMPRESS)
 
 
 def _adjust(fig, l=0.6, r=0.1, b=0.5, t=0.3, wspace=0.3, hspace=0.5):
@@ -111,8 +186,7 @@ def _draw(job, figdir) -> FigureRef:
     args = tuple(res.details[a] if fn in (fig_bode, fig_loci, fig_steps) else a for a in args)
     fig = fn(res, *args)
     name = f"{fid}.png"
-    fig.savefig(Path(figdir) / name, dpi=DPI)
-    plt.close(fig)
+    _save_png(fig, Path(figdir) / name)
     return FigureRef(fid, section, title, f"figures/{name}", caption, point)
 
 
@@ -249,13 +323,18 @@ def _map(ax, result, Z, label, cmap="viridis", fail=None, fmt="{:.3g}"):
         for i, j in zip(*np.nonzero(fail)):
             ax.add_patch(plt.Rectangle((ex[i], ey[j]), ex[i + 1] - ex[i], ey[j + 1] - ey[j], fill=False,
                                        hatch="///", edgecolor="#d62728", lw=0))
-    if nx * nl <= 40 and nx <= 7 and ax.get_position().width * ax.figure.get_figwidth() / nx > 0.28:
+    if nx * nl <= 40 and nx <= 7:
+        # the values in the cells, in a font that fits the cell width (DejaVu Sans: digits 0.64 em,
+        # a point 0.32 em), none below 5 pt
+        texts = [["n/a" if not np.isfinite(Z[i, j]) else fmt.format(Z[i, j]) for j in range(nl)] for i in range(nx)]
+        cell_pt = ax.get_position().width * ax.figure.get_figwidth() * 72 / nx
+        em = max(sum(0.32 if ch in ".,:;" else 0.64 for ch in t) for row in texts for t in row)
+        size = min(6.5, 0.85 * cell_pt / em)
         norm = (Z - vmin) / (vmax - vmin)
-        for i in range(nx):
+        for i in range(nx) if size >= 5.0 else ():
             for j in range(nl):
-                txt = "n/a" if not np.isfinite(Z[i, j]) else fmt.format(Z[i, j])
                 dark = np.isfinite(norm[i, j]) and norm[i, j] < 0.45
-                ax.text(x[i], y[j], txt, ha="center", va="center", fontsize=6.5,
+                ax.text(x[i], y[j], texts[i][j], ha="center", va="center", fontsize=size,
                         color="white" if dark else "black")
 
 
@@ -266,7 +345,7 @@ def fig_pass_fail(result):
     nc = max(len(result.controllers), 1)
     x, y, xl, yl = _axes_info(result)
     nx, nl = result.shape
-    fig, axs = plt.subplots(1, nc, figsize=(WIDTH, 2.3 if nl == 1 else 2.8), squeeze=False)
+    fig, axs = _figure(None, 1, nc, 2.3 if nl == 1 else 2.8)
     cmap = ListedColormap(["#d9534f", "#5cb85c"])
     summary = {r["controller"]: r for r in result.summary()}
     for ax, c in zip(axs[0], result.controllers):
@@ -298,7 +377,7 @@ def fig_pass_fail(result):
 # ---------------------------------------------------------------------------
 def fig_valve(result):
     c = result.curves
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(WIDTH, 2.9))
+    fig, ((a1, a2),) = _figure(None, 1, 2, 2.9)
     for k, (lev, q) in enumerate(zip(c.valve_pq_levels, c.valve_pq_Q_L)):
         a1.plot(c.valve_pq_p_L / 1e5, q * L_PER_MIN, color=COLORS[k % 6], label=f"x_v = {lev * 100:.0f} %")
         a1.plot(c.valve_pq_p_L / 1e5, -np.asarray(q)[::-1] * L_PER_MIN, color=COLORS[k % 6], ls=":", lw=1)
@@ -318,7 +397,7 @@ def fig_valve(result):
 
 def fig_fluid_friction(result):
     c = result.curves
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(WIDTH, 2.7))
+    fig, ((a1, a2),) = _figure(None, 1, 2, 2.7)
     a1.plot(c.bulk_p / 1e5, c.bulk_E / 1e9, color=COLORS[0], label=c.bulk_model)
     a1.set_xlabel("pressure p [bar]")
     a1.set_ylabel("effective bulk modulus E' [GPa]")
@@ -343,12 +422,12 @@ def fig_fluid_friction(result):
 # maps
 # ---------------------------------------------------------------------------
 def fig_hydraulic_maps(result):
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(WIDTH, 2.8))
+    fig, ((a1, a2),) = _figure(None, 1, 2, 2.8)
+    _adjust(fig, l=0.6, r=0.75, b=0.5, t=0.3, wspace=0.6)   # first: _map sizes the cell labels to the cells
     _map(a1, result, _grid_values(result, lambda p: p.natural_frequency_hz), "omega_h / 2 pi [Hz]", fmt="{:.1f}")
     a1.set_title("Hydraulic natural frequency f_h")
     _map(a2, result, _grid_values(result, lambda p: p.damping_ratio), "zeta_h [-]", cmap="magma", fmt="{:.3g}")
     a2.set_title("Hydraulic damping ratio zeta_h")
-    _adjust(fig, l=0.6, r=0.75, b=0.5, t=0.3, wspace=0.6)
     return fig
 
 
@@ -361,7 +440,9 @@ def fig_design_maps(result):
     nc = max(len(result.controllers), 1)
     nl = result.shape[1]
     h = (2.0 if nl == 1 else 2.3) * nc + 0.3
-    fig, axs = plt.subplots(nc, 3, figsize=(WIDTH, h), squeeze=False)
+    fig, axs = _figure(None, nc, 3, h)
+    # first: _map fits the cell labels to the cells; one y label per row (the panels share the axes)
+    _adjust(fig, l=0.6, r=0.6, b=0.5, t=0.3, wspace=0.5, hspace=0.75)
     for r, c in enumerate(result.controllers):
         for k, (key, lab, fn, fmt) in enumerate(_DESIGN_COLS):
             Z = _grid_values(result, lambda p: fn(p.designs[c]) if c in p.designs else None)
@@ -369,7 +450,8 @@ def fig_design_maps(result):
                                 else 0.0) > 0
             _map(axs[r, k], result, Z, lab, fail=fail, fmt=fmt)
             axs[r, k].set_title(f"{clabel(c)}: {lab.split(' [')[0]}")
-    _adjust(fig, l=0.6, r=0.6, b=0.5, t=0.3, wspace=0.85, hspace=0.75)
+            if k:
+                axs[r, k].set_ylabel("")
     return fig
 
 
@@ -379,7 +461,7 @@ def fig_schedule(result, c):
     names = [n for n in tab if not _constant(tab[n])] or list(tab)[:1]
     ncol = min(3, len(names))
     nrow = int(np.ceil(len(names) / ncol))
-    fig, axs = plt.subplots(nrow, ncol, figsize=(WIDTH, 2.2 * nrow + 0.2), squeeze=False)
+    fig, axs = _figure("schedule", nrow, ncol, 2.2 * nrow + 0.2)
     x, y, xl, yl = _axes_info(result)
     unit = "bar" if result.load_axis == "p_L" else "kN"
     sym = "p_L" if result.load_axis == "p_L" else "F"
@@ -393,6 +475,12 @@ def fig_schedule(result, c):
         ax.set_xlabel(xl)
         ax.set_ylabel(f"{name} [{_gain_unit(name)}]")
         ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4), useOffset=False)
+        if len(x) <= 6:     # ticks at the grid positions (one position: one tick, not five crowded ones)
+            ax.set_xticks(x, _tick_labels(x))
+        else:               # (a reused figure may hold the fixed ticks of an earlier call)
+            from matplotlib.ticker import AutoLocator, ScalarFormatter
+            ax.xaxis.set_major_locator(AutoLocator())
+            ax.xaxis.set_major_formatter(ScalarFormatter())
     for k in range(len(names), nrow * ncol):
         axs[k // ncol, k % ncol].axis("off")
     h, lab = axs[0, 0].get_legend_handles_labels()
@@ -441,7 +529,7 @@ def _gain_unit(name: str) -> str:
 # detail points
 # ---------------------------------------------------------------------------
 def fig_bode(result, d):
-    fig, (am, ap) = plt.subplots(2, 1, figsize=(WIDTH, 3.7), sharex=True)
+    fig, ((am,), (ap,)) = _figure("bode", 2, 1, 3.7, sharex=True)
     for k, (c, L) in enumerate(d.loops.items()):
         col = COLORS[k % 6]
         am.semilogx(L.freq_hz, L.mag_db, color=col, label=clabel(c))
@@ -479,7 +567,7 @@ def fig_bode(result, d):
 
 
 def fig_loci(result, d):
-    fig, (ar, az) = plt.subplots(1, 2, figsize=(WIDTH, 3.5))
+    fig, ((ar, az),) = _figure("loci", 1, 2, 3.5)
     lim_pts = []
     for k, (c, L) in enumerate(d.loops.items()):
         col = COLORS[k % 6]
@@ -559,7 +647,7 @@ def fig_steps(result, d):
     for tr in d.traces:
         by_sc.setdefault(tr.label, []).append(tr)
     if not by_sc:  # no nonlinear run: show the linear unit steps
-        fig, ax = plt.subplots(figsize=(WIDTH, 2.6))
+        fig, ((ax,),) = _figure("steps_linear", 1, 1, 2.6)
         for k, (c, L) in enumerate(d.loops.items()):
             ax.plot(L.step_t * 1e3, L.step_y, "--", color=COLORS[k % 6], label=f"{clabel(c)} linear")
         ax.set_xlabel("time [ms]")
@@ -571,7 +659,7 @@ def fig_steps(result, d):
     legend_h = 0.5
     supply = any(getattr(tr, "p_S", None) is not None for tr in d.traces)
     ncol = 3 if supply else 2
-    fig, axs = plt.subplots(n, ncol, figsize=(WIDTH, 2.2 * n + 0.2 + legend_h), squeeze=False)
+    fig, axs = _figure("steps", n, ncol, 2.2 * n + 0.2 + legend_h)
     for r, (lab, trs) in enumerate(by_sc.items()):
         ax, au = axs[r][:2]
         sig = getattr(trs[0], "signal", "x_p")
