@@ -604,6 +604,88 @@ def _sub(model, description=""):
     return (model, Field(default_factory=model, description=description))
 
 
+# --------------------------------------------------------------------------
+# servo-design simulate: the chirp scenario, the simulation section, one scenario entry from the CLI
+# --------------------------------------------------------------------------
+SCENARIOS["chirp"] = {
+    "amplitude": (ParamSpec("Amplitude of the position reference", "m", None, 0.0, 50.0, low_open=True,
+                            display="mm"), True),
+    "f0": (ParamSpec("Frequency at the start of the sweep", "Hz", None, 0.0, 1e4, low_open=True, display="Hz"),
+           True),
+    "f1": (ParamSpec("Frequency at the end of the sweep (linear in time)", "Hz", None, 0.0, 1e4, low_open=True,
+                     display="Hz"), True),
+    "duration": (ParamSpec("Sweep time from f0 to f1 (the whole run)", "s", None, 0.0, 1e3, low_open=True,
+                           display="s"), True),
+    "position": (_POS, False)}
+#: ``simulation.initial``: the start of ``servo-design simulate`` (each key alone overrides the trimmed rest).
+SIMULATION_INITIAL = {
+    "x_p": ParamSpec("Initial piston position (default: the reference's first value in a position loop, else "
+                     "mid-stroke)", "m", None, 0.0, 50.0, display="mm"),
+    "p_A": ParamSpec("Initial pressure in chamber A, gauge (default: the trimmed rest at x_p)", "Pa", None, -1e5,
+                     1e9, display="bar"),
+    "p_B": ParamSpec("Initial pressure in chamber B, gauge (default: the trimmed rest at x_p)", "Pa", None, -1e5,
+                     1e9, display="bar"),
+}
+
+
+def _simulation_model():
+    initial = _section("simulation.initial", "SimulationInitialConfig", SIMULATION_INITIAL)
+    return create_model("SimulationConfig", __base__=_Section, initial=_sub(initial))
+
+
+def _resolve_simulation(m, c: dict[str, Any]) -> dict[str, Any]:
+    """``simulation`` in SI, ``{"initial": {"x_p", "p_A", "p_B"}}`` (None where not given); x_p inside the stroke."""
+    init = {k: getattr(m.simulation.initial, k) for k in SIMULATION_INITIAL}
+    if init["x_p"] is not None:
+        p = "simulation.initial.x_p"
+        if c["motor"] is not None:
+            raise ConfigError(p, f"{p}: {show(init['x_p'], SIMULATION_INITIAL['x_p'])} given for a motor, expected "
+                                 "no piston position (a motor starts at shaft angle 0)")
+        stroke = c["cylinder"].stroke
+        if init["x_p"] > stroke:
+            raise ConfigError(p, f"{p}: {show(init['x_p'], _POS)} is outside the stroke, expected 0 <= x_p <= "
+                                 f"{show(stroke, _POS)} (cylinder.stroke)")
+    return {"initial": init}
+
+
+def parse_scenario(value: Any, cfg: RunConfig, where: str = "--profile") -> dict[str, Any]:
+    """One ``verification.scenarios`` entry (a mapping, as YAML gives it) checked for ``cfg`` -> SI dict.
+
+    The same checks as the config's own scenarios (keys, units, bounds, the loop
+    it fits, the stroke, the step limit); errors name ``where`` instead of
+    ``verification.scenarios[i]``.
+    """
+    try:
+        s = _scenario(value)
+    except _Problem as e:
+        path = where + "".join(f"[{k}]" if isinstance(k, int) else f".{k}" for k in e.sub)
+        raise ConfigError(path, f"{path}: {e.text}") from None
+    probe = dataclasses.replace(cfg, scenarios=[s], warnings=[])
+    probe._extra = dict(cfg._extra)
+    try:
+        _check_scenario_loop(0, s, cfg.design["loop"], cfg.components["motor"] is not None)
+        _check_scenario_stroke(0, s, cfg.components)
+        _check_timing(probe, [])
+    except ConfigError as e:
+        path = e.path.replace("verification.scenarios[0]", where)
+        raise ConfigError(path, str(e).replace("verification.scenarios[0]", where)) from None
+    return s
+
+
+def _check_scenario_stroke(i: int, s: dict[str, Any], c: dict[str, Any]) -> None:
+    """A scenario's start position inside the stroke, its step or ramp shorter than the stroke."""
+    stroke = c["cylinder"].stroke if c["motor"] is None else math.inf
+    if "position" in s and s["position"] > stroke:
+        p = f"verification.scenarios[{i}].position"
+        raise ConfigError(p, f"{p}: {show(s['position'], _POS)} is outside the stroke, expected 0 ... "
+                             f"{show(stroke, _POS)}")
+    if s["type"] in ("step", "ramp") and abs(s.get("size", s.get("distance", 0.0))) >= stroke:
+        key = "size" if s["type"] == "step" else "distance"
+        p = f"verification.scenarios[{i}].{key}"
+        raise ConfigError(p, f"{p}: {show(s[key], _POS)} does not fit in the stroke, expected less than "
+                             f"{show(stroke, _POS)}")
+
+
 def _build_schema():
     _SCHEMA.clear()
     _SCHEMA["name"] = ("Run name, used as the output folder name (letters, digits, - and _)", True)
@@ -670,7 +752,7 @@ def _build_schema():
         power_unit=_sub(_component_model("power_unit", comp.PowerUnit)),
         friction=_sub(_component_model("friction", comp.Friction)),
         options=_sub(_component_model("options", comp.Options)), operating_grid=_sub(grid), design=_sub(design),
-        verification=_sub(verification), report=_sub(report),
+        verification=_sub(verification), simulation=_sub(_simulation_model()), report=_sub(report),
         sweep=_v(lambda v: v, None))  # opaque here: servo_design.sweep validates it
     _SCHEMA["sweep"] = ("Parameter study or Monte-Carlo section, read by servo-design sweep (checked there); "
                         "a single run ignores it", False)
@@ -809,6 +891,11 @@ class RunConfig:
                                    lines=Lines(**{k: c[f"line_{k}"] for k in LINE_SIDES}), load=c["load"],
                                    friction=c["friction"], options=c["options"], environment=c["environment"],
                                    motor=c["motor"], power_unit=c["power_unit"])
+
+    @property
+    def simulation(self) -> dict[str, Any]:
+        """``simulation`` in SI: ``{"initial": {"x_p": ..., "p_A": ..., "p_B": ...}}``, None where not given."""
+        return self._extra.get("simulation") or {"initial": dict.fromkeys(SIMULATION_INITIAL)}
 
     @property
     def has_sweep(self) -> bool:
@@ -1085,12 +1172,13 @@ def _default_step(loop: str, c: dict[str, Any]) -> dict[str, Any]:
 
 def _check_scenario_loop(i: int, s: dict[str, Any], loop: str, motor: bool) -> None:
     """A step scenario must step the loop's own reference (position, velocity, force or pressure)."""
-    steps = ("step", "velocity_step", "speed_step", "force_step", "pressure_step", "ramp", "sine", "end_stop")
+    steps = ("step", "velocity_step", "speed_step", "force_step", "pressure_step", "ramp", "sine", "end_stop",
+             "chirp")
     want = LOOP_STEP[loop]
     if loop == "velocity" and motor:
         want = "speed_step"
     if s["type"] in steps and s["type"] != want and not (loop == "position" and s["type"] in
-                                                          ("ramp", "sine", "end_stop") and not motor):
+                                                          ("ramp", "sine", "end_stop", "chirp") and not motor):
         p = f"verification.scenarios[{i}].type"
         raise ConfigError(p, f"{p}: {s['type']} does not fit a {loop} loop{' of a motor' if motor else ''}, "
                              f"expected {want} (or load_step, hold)")
@@ -1218,24 +1306,16 @@ def parse_config(data: Any, *, source: str = "config", sha256: str = "") -> RunC
         raise _first_error(err) from None
     components, extra = _resolve_components(m)
     extra["sweep"] = m.sweep
+    extra["simulation"] = _resolve_simulation(m, components)
     _check_volumes(components)
     grid = _resolve_grid(m, components)
     warnings: list[str] = []
     _check_grid(components, grid)
     design = _design(m)
-    stroke = components["cylinder"].stroke if components["motor"] is None else math.inf
     scen = m.verification.scenarios or [_default_step(design["loop"], components)]
     for i, s in enumerate(scen):
         _check_scenario_loop(i, s, design["loop"], components["motor"] is not None)
-        if "position" in s and s["position"] > stroke:
-            p = f"verification.scenarios[{i}].position"
-            raise ConfigError(p, f"{p}: {show(s['position'], _POS)} is outside the stroke, expected 0 ... "
-                                 f"{show(stroke, _POS)}")
-        if s["type"] in ("step", "ramp") and abs(s.get("size", s.get("distance", 0.0))) >= stroke:
-            key = "size" if s["type"] == "step" else "distance"
-            p = f"verification.scenarios[{i}].{key}"
-            raise ConfigError(p, f"{p}: {show(s[key], _POS)} does not fit in the stroke, expected less than "
-                                 f"{show(stroke, _POS)}")
+        _check_scenario_stroke(i, s, components)
     sensor = {k: (getattr(m.verification.sensor, k) if getattr(m.verification.sensor, k) is not None
                   else SENSOR_PARAMS[k].default) for k in SENSOR_PARAMS}
     sensor["seed"] = m.verification.sensor.seed if m.verification.sensor.seed is not None else 0

@@ -134,3 +134,17 @@ def axis_position(ax, s):
         return n - 2, 1.0
     i = np.searchsorted(ax, s) - 1
     return i, (s - ax[i]) / (ax[i + 1] - ax[i])
+
+
+def open_loop(sample_time: float, u_limit: float = 1.0) -> DiscreteController:
+    """The open-loop "controller": ``u_v[k] = r[k]``, no states, no feedback.
+
+    With a scenario whose reference is the valve command itself
+    (:class:`servo_design.sim.scenarios.SampledScenario` with ``signal="u_v"``),
+    :func:`servo_design.sim.closed_loop.simulate` then applies a given command
+    time series to the plant, sampled at ``sample_time`` [s] and held (ZOH),
+    saturated at ``|u_v| <= u_limit`` like any controller's output.
+    """
+    return DiscreteController("open_loop", float(sample_time), ("r",), Ad=np.zeros((0, 0)), Bd=np.zeros((0, 1)),
+                              Cd=np.zeros((1, 0)), Dd=np.ones((1, 1)), u_limit=float(u_limit),
+                              info={"open_loop": True})

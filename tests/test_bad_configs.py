@@ -96,7 +96,7 @@ CASES = [
     ("typo-scenario-type", {"verification.scenarios": [{"type": "stp", "size": "1 mm"}]},
      "verification.scenarios[0].type",
      "verification.scenarios[0].type: 'stp' is not a scenario type: step, load_step, ramp, sine, velocity_step, "
-     "speed_step, force_step, pressure_step, hold, end_stop "
+     "speed_step, force_step, pressure_step, hold, end_stop, chirp "
      "(did you mean 'step'?)"),
     ("bad-format", {"report.formats": ["html", "docx"]}, "report.formats[1]",
      "report.formats[1]: 'docx' is not a format: html, pdf"),

@@ -241,14 +241,97 @@ class LoadStepScenario(Scenario):
         return self.load_force + np.where(t >= self.t_step, self.force_step, 0.0)
 
 
+@dataclass(frozen=True)
+class ChirpScenario(Scenario):
+    """Linear-frequency sweep ``start + amplitude sin(phi(t))`` [m] from ``f0`` to ``f1`` over ``duration``.
+
+    ``phi(t) = 2 pi (f0 t + (f1 - f0) t^2 / (2 duration))``: the instantaneous
+    frequency ``f0 + (f1 - f0) t / duration`` [Hz] rises (or falls) linearly.
+    """
+
+    amplitude: float = 0.005
+    f0: float = 0.5
+    f1: float = 10.0
+    name = "chirp"
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check_positive("ChirpScenario.amplitude", self.amplitude)
+        _check_positive("ChirpScenario.f0", self.f0)
+        _check_positive("ChirpScenario.f1", self.f1)
+
+    def frequency(self, t):
+        """Instantaneous frequency [Hz] at times ``t`` [s]."""
+        return self.f0 + (self.f1 - self.f0) * np.asarray(t, float) / self.duration
+
+    def reference(self, t, stroke: float):
+        t = np.asarray(t, float)
+        k = (self.f1 - self.f0) / self.duration
+        phi = 2.0 * np.pi * (self.f0 * t + 0.5 * k * t * t)
+        return (self.reference_base(stroke) + self.amplitude * np.sin(phi),
+                self.amplitude * 2.0 * np.pi * (self.f0 + k * t) * np.cos(phi))
+
+
+@dataclass(frozen=True)
+class SampledScenario(Scenario):
+    """A measured or prescribed signal: piecewise linear through (times [s], values), force likewise.
+
+    The reference ``r`` is ``values`` in the SI unit of ``signal`` (``x_p``, ``v_p``,
+    ``F_L``, ``p_L``), or the valve command [-] itself for an open-loop run
+    (``signal="u_v"``, with :func:`servo_design.controller.open_loop`). Before the
+    first time the first value holds, after the last the last. ``forces`` (same
+    length as ``times``), when given, is the external force in addition to
+    ``Load.force`` [N]; ``load_force`` is then unused. The start position is the
+    first value for a position reference, else ``start`` (None: mid-stroke).
+    """
+
+    times: tuple = (0.0, 1.0)
+    values: tuple = (0.0, 0.0)
+    forces: tuple | None = None
+    name = "sampled"
+
+    def __post_init__(self):
+        super().__post_init__()
+        tt, vv = np.asarray(self.times, float), np.asarray(self.values, float)
+        if tt.ndim != 1 or tt.shape != vv.shape or tt.size < 2:
+            raise ValueError(f"SampledScenario: times ({tt.size}) and values ({vv.size}) must be "
+                             "1-D of the same length >= 2")
+        if not (np.all(np.isfinite(tt)) and np.all(np.isfinite(vv)) and np.all(np.diff(tt) > 0)):
+            raise ValueError("SampledScenario.times: expected finite, strictly increasing times [s] and "
+                             "finite values")
+        if self.forces is not None:
+            ff = np.asarray(self.forces, float)
+            if ff.shape != tt.shape or not np.all(np.isfinite(ff)):
+                raise ValueError(f"SampledScenario.forces: expected {tt.size} finite forces [N]")
+
+    def start_position(self, stroke: float) -> float:
+        if self.start is None and self.signal == "x_p":
+            return float(self.values[0])
+        return super().start_position(stroke)
+
+    def reference(self, t, stroke: float):
+        t = np.asarray(t, float)
+        tt, vv = np.asarray(self.times, float), np.asarray(self.values, float)
+        slope = np.diff(vv) / np.diff(tt)
+        seg = np.clip(np.searchsorted(tt, t, side="right") - 1, 0, slope.size - 1)
+        inside = (t >= tt[0]) & (t < tt[-1])
+        return np.interp(t, tt, vv), np.where(inside, slope[seg], 0.0)
+
+    def force(self, t):
+        if self.forces is None:
+            return super().force(t)
+        return np.interp(np.asarray(t, float), np.asarray(self.times, float), np.asarray(self.forces, float))
+
+
 SCENARIOS = {c.name: c for c in (Scenario, StepScenario, EndStopScenario, RampScenario, SineScenario,
-                                 TrajectoryScenario, LoadStepScenario)}
+                                 TrajectoryScenario, LoadStepScenario, ChirpScenario,
+                                 SampledScenario)}
 
 
 def make_scenario(type: str, **si_kwargs) -> Scenario:
     """Build a named scenario from SI keyword arguments (the config layer's entry point).
 
-    ``type`` is one of ``hold, step, end_stop, ramp, sine, trajectory, load_step``;
+    ``type`` is one of ``hold, step, end_stop, ramp, sine, trajectory, load_step, chirp, sampled``;
     ``trajectory`` also accepts ``csv=<path>`` (columns ``time``, ``position``).
     """
     if type not in SCENARIOS:
