@@ -65,6 +65,20 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--resume", action="store_true", help="reuse the finished tasks of an interrupted sweep")
     w.add_argument("--formats", metavar="LIST", help="summary report formats: html,pdf (default both)")
     w.add_argument("--quiet", action="store_true", help="no progress output")
+    m = sub.add_parser("simulate", help="simulate a valve command (open loop) or a reference with a designed "
+                                        "controller (default output reports/<name>-simulate/)")
+    m.add_argument("config", help="YAML config file")
+    src = m.add_mutually_exclusive_group(required=True)
+    src.add_argument("--command", dest="command_file", metavar="FILE.csv", help="valve command over time, columns t [s], u_v [-] "
+                                                            "(optional F_ext [kN]); an open-loop run")
+    src.add_argument("--reference", metavar="FILE.csv", help="reference over time, columns t [s], r [mm] (the "
+                                                              "loop's unit; optional F_ext [kN])")
+    src.add_argument("--profile", metavar="ENTRY", help="one verification.scenarios entry as YAML, e.g. "
+                                                         "\"{type: step, size: 5 mm}\"")
+    how = m.add_mutually_exclusive_group()
+    how.add_argument("--controller", metavar="NAME", help="one of design.controllers (default the first)")
+    how.add_argument("--open-loop", action="store_true", help="no controller (implied by --command)")
+    m.add_argument("--out", metavar="DIR", help="output folder (default reports/<name>-simulate)")
     return p
 
 
@@ -305,6 +319,42 @@ def cmd_sweep(args) -> int:
     return EXIT_OK
 
 
+def cmd_simulate(args) -> int:
+    cfg = _load(args.config)
+    from .simulation import error_text, prepare_simulation, run_simulation, write_simulation
+    inputs = prepare_simulation(cfg, command=args.command_file, reference=args.reference, profile=args.profile,
+                                controller=args.controller, open_loop=args.open_loop)   # all input checked here
+    out_dir = Path(args.out) if args.out else Path("reports") / f"{cfg.name}-simulate"
+    option = "--out" if args.out else "output folder (default)"
+    protect = [args.config] + [f for f in (args.command_file, args.reference) if f]
+    from .outputs import OutputFolderError, check_target, output_lock
+    check_target(out_dir, option=option, protect=protect)
+    existed = out_dir.is_dir()
+    try:
+        with output_lock(out_dir, option):           # one writer per folder, as for run
+            check_target(out_dir, option=option, protect=protect)
+            sim = run_simulation(cfg, inputs)
+            write_simulation(sim, out_dir, option)
+    except KeyboardInterrupt as e:
+        _err(_interrupted_run(e, out_dir, existed))
+        return _interrupt_code(e)
+    except Exception as e:  # noqa: BLE001 - the CLI boundary: one line, no traceback
+        from .config import ConfigError
+        if isinstance(e, (ConfigError, OutputFolderError)):
+            _err(str(e))
+            return EXIT_USAGE
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        _err(f"simulate failed: {type(e).__name__}{': ' + msg if msg else ''}")
+        return EXIT_FAILURE
+    for w in sim.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    text = error_text(sim)
+    if text:
+        print(text)
+    print(f"done: {out_dir}")
+    return EXIT_OK
+
+
 class Terminated(KeyboardInterrupt):
     """SIGTERM or SIGHUP, raised in the main thread so that the run unwinds as on Ctrl-C."""
 
@@ -355,7 +405,7 @@ def _install_signal_handlers() -> None:
         signal.signal(sig, handler)
 
 
-COMMANDS = {"check": cmd_check, "init": cmd_init, "run": cmd_run, "sweep": cmd_sweep}
+COMMANDS = {"check": cmd_check, "init": cmd_init, "run": cmd_run, "sweep": cmd_sweep, "simulate": cmd_simulate}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -934,6 +934,19 @@ def _schedule(grid_design, method, plant=None):
     return schedule(gd, method, filter_tau=_schedule_filter(gd, method, plant))
 
 
+def scheduled_controller(config, method: str, plant=None):
+    """The scheduled controller of ``method`` as :func:`compute` designs it (``servo-design simulate``).
+
+    The same path as the run: the grid of the config trimmed and linearized,
+    ``method`` designed at every point, then scheduled. Returns a
+    :class:`~servo_design.controller.DiscreteController`.
+    """
+    plant = plant if plant is not None else config.build_plant()
+    positions, load_axis, loads = grid_axes(config)
+    lin = _trim_and_linearize(plant, positions, loads, load_axis)
+    return _schedule(_design(lin, config.design_specs(), method), method, plant)
+
+
 #: Time constant of the p_L scheduling filter, in units of 1/omega_c (the slowest crossover over
 #: the grid): the scheduling variable moves an order slower than the loop.
 SCHEDULE_FILTER_CROSSOVERS = 10.0
