@@ -39,6 +39,7 @@ import numpy as np
 
 from .config import MAX_SIM_SAMPLES, ConfigError, RunConfig, parse_scenario, read_yaml, show
 from .datafiles import DataFileError, read_signals, write_signals
+from .workflow import CONTROLLER_LABELS
 
 #: SI unit of the reference per controlled signal: (cylinder, motor).
 REFERENCE_UNITS = {"x_p": ("m", "rad"), "v_p": ("m/s", "rad/s"), "F_L": ("N", "N*m"), "p_L": ("Pa", "Pa"),
@@ -307,13 +308,15 @@ def write_figures(run: SimulationRun, folder: Path) -> list[tuple[str, str]]:
         ax.step(t, r.u_cmd, where="post", color="0.6", lw=1.0, label="u_v asked (before saturation)")
     ax.step(t, r.u, where="post", color="#d62728", label="u_v applied")
     ax.plot(t, np.asarray(r.x)[:, 4], color="#2ca02c", lw=1.0, label="spool x_v")
-    for y in (-lim, lim):
+    near = np.max(np.abs(r.u_cmd)) > 0.5 * lim      # the limits only when the command comes near them
+    for y in ((-lim, lim) if near else ()):
         ax.axhline(y, color="0.3", lw=0.6, ls=":")
     ax.set_ylabel("valve [-]")
     ax.set_xlabel("t [s]")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    save(fig, FIGURES[1], f"Valve command (saturation at ±{lim:g}, dotted) and spool position")
+    save(fig, FIGURES[1], "Valve command and spool position" + (f" (saturation at ±{lim:g}, dotted)" if near else
+                                                                   f" (saturation at ±{lim:g}, not reached)"))
 
     fig, ax = plt.subplots(figsize=(7.4, 3.2), constrained_layout=True)
     x = np.asarray(r.x)
@@ -371,7 +374,10 @@ def render_page(run: SimulationRun, figures: list[tuple[str, str]]) -> str:
     info = r.info
     what = {"command": "valve command file (open loop)", "reference": "reference file",
             "profile": "profile entry"}[run.inputs.kind]
-    rows = [("input", f"{what}: {run.inputs.source}"), ("controller", run.controller_label),
+    label = ("none (open loop)" if run.inputs.method is None else
+             f"{CONTROLLER_LABELS.get(run.inputs.method, run.inputs.method)}, scheduled over the operating grid "
+             "as servo-design run designs it")
+    rows = [("input", f"{what}: {run.inputs.source}"), ("controller", label),
             ("simulated", f"{float(r.t[-1]):g} s, {len(r.t)} samples of {info['sample_time'] * 1e3:g} ms"),
             ("start", f"x_p = {float(r.x[0, 0]) * _display(run, 'x_p')[1]:.6g} {_display(run, 'x_p')[0]}, "
                       f"p_A = {float(r.x[0, 2]) * 1e-5:.4g} bar, p_B = {float(r.x[0, 3]) * 1e-5:.4g} bar")]
