@@ -105,6 +105,10 @@ _NOTES = {
     "design": "`loop`: {loops}. `measured`: list of {measured}. `controllers`: list of {controllers}.",
     "verification": "`scenarios`: list of mappings with a `type`; the keys per type are below. Values "
                     "are handed in SI to `servo_design.sim.closed_loop.make_scenario(type, **values)`.",
+    "simulation": "The start of `servo-design simulate` (docs/simulate.md). Without it, a run starts from the "
+                  "trimmed rest state: at the reference's first value in a position loop, else at mid-stroke, under "
+                  "the external force at t = 0. Each key given replaces that value alone; the spool, the velocity "
+                  "and any line or supply states stay those of the trimmed rest at x_p.",
     "report": "`formats`: list of {formats}. `detail_points`: `all`, `corners` (the four corners of the "
               "grid), `centre`, `none` or a list of `[i, j]` (position index, load index): the "
               "points that get the full set of plots.",

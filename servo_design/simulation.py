@@ -104,7 +104,7 @@ def reference_unit(signal: str, motor: bool = False) -> str:
     return REFERENCE_UNITS[signal][1 if motor else 0]
 
 
-def _start(cfg: RunConfig, plant) -> float | None:
+def _start(cfg: RunConfig, plant=None) -> float | None:
     """``simulation.initial.x_p``, else None (the scenario's own rule: first position value or mid-stroke)."""
     return cfg.simulation["initial"]["x_p"]
 
@@ -136,7 +136,7 @@ def _profile(text: str, cfg: RunConfig, plant, signal: str):
     entry = parse_scenario(read_yaml(text, "--profile"), cfg, where="--profile")
     x_start = _start(cfg, plant)
     if x_start is None:
-        x_start = 0.0 if plant.is_motor else 0.5 * plant.stroke
+        x_start = 0.5 * plant.stroke         # mid-stroke (a motor: mid-span), as a sampled scenario starts
     x, _, _ = rest_state(plant, x_start, plant.load.force)
     p_l = float(x[2] - plant.area_ratio * x[3])
     point = types.SimpleNamespace(x_p=x_start, F_ext=plant.load.force, p_L=p_l)   # what scenario_for reads
