@@ -248,37 +248,51 @@ def check_out_dir(out_dir: Path, config_path: str, option: str = "--out") -> Pat
     return check_target(out_dir, option=option, protect=(config_path,))
 
 
+def _locked(out_dir: Path, option: str, what: str, work):
+    """``work()`` holding the lock of ``out_dir`` (one writer per folder); (None, its result) or (exit code, None).
+
+    A config or output-folder problem is exit 2, an interruption 130/143/129, any other failure
+    one line ``<what> failed: <Type>: <message>`` and exit 1; never a traceback.
+    """
+    from .config import ConfigError
+    from .outputs import OutputFolderError, output_lock
+    existed = out_dir.is_dir()
+    try:
+        with output_lock(out_dir, option):
+            return None, work()
+    except KeyboardInterrupt as e:
+        _err(_interrupted_run(e, out_dir, existed))
+        return _interrupt_code(e), None
+    except Exception as e:  # noqa: BLE001 - the CLI boundary: one line, no traceback
+        if isinstance(e, (ConfigError, OutputFolderError)):
+            _err(str(e))
+            return EXIT_USAGE, None
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        _err(f"{what} failed: {type(e).__name__}{': ' + msg if msg else ''}")
+        return EXIT_FAILURE, None
+
+
 def cmd_run(args) -> int:
     cfg = _load(args.config)
     formats = _formats(args.formats, cfg.report_formats)
     out_dir = Path(args.out) if args.out else Path("reports") / cfg.name
     option = "--out" if args.out else "output folder (default)"
     check_out_dir(out_dir, args.config, option)
-    from .outputs import OutputFolderError, output_lock
     try:
         from .workflow import run
     except ImportError as e:
         _err(f"the run workflow is not available ({e})")
         return EXIT_FAILURE
-    existed = out_dir.is_dir()
-    try:
-        with output_lock(out_dir, option):           # held for the whole run: one writer per folder
-            check_out_dir(out_dir, args.config, option)
-            if not args.quiet:
-                for w in cfg.warnings:
-                    print(f"warning: {w}", file=sys.stderr)
-            result = run(cfg, out_dir=out_dir, formats=formats, progress=not args.quiet)
-    except KeyboardInterrupt as e:
-        _err(_interrupted_run(e, out_dir, existed))
-        return _interrupt_code(e)
-    except Exception as e:  # noqa: BLE001 - the CLI boundary: one line, no traceback
-        from .config import ConfigError
-        if isinstance(e, (ConfigError, OutputFolderError)):
-            _err(str(e))
-            return EXIT_USAGE
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
-        _err(f"run failed: {type(e).__name__}{': ' + msg if msg else ''}")
-        return EXIT_FAILURE
+
+    def work():
+        check_out_dir(out_dir, args.config, option)
+        if not args.quiet:
+            for w in cfg.warnings:
+                print(f"warning: {w}", file=sys.stderr)
+        return run(cfg, out_dir=out_dir, formats=formats, progress=not args.quiet)
+    code, result = _locked(out_dir, option, "run", work)
+    if code is not None:
+        return code
     met = bool(getattr(result, "all_specs_met", True))
     if not args.quiet:
         print(f"done: {out_dir}" + ("" if met else " (some specs are not met; see the report)"))
@@ -327,25 +341,17 @@ def cmd_simulate(args) -> int:
     out_dir = Path(args.out) if args.out else Path("reports") / f"{cfg.name}-simulate"
     option = "--out" if args.out else "output folder (default)"
     protect = [args.config] + [f for f in (args.command_file, args.reference) if f]
-    from .outputs import OutputFolderError, check_target, output_lock
+    from .outputs import check_target
     check_target(out_dir, option=option, protect=protect)
-    existed = out_dir.is_dir()
-    try:
-        with output_lock(out_dir, option):           # one writer per folder, as for run
-            check_target(out_dir, option=option, protect=protect)
-            sim = run_simulation(cfg, inputs)
-            write_simulation(sim, out_dir, option)
-    except KeyboardInterrupt as e:
-        _err(_interrupted_run(e, out_dir, existed))
-        return _interrupt_code(e)
-    except Exception as e:  # noqa: BLE001 - the CLI boundary: one line, no traceback
-        from .config import ConfigError
-        if isinstance(e, (ConfigError, OutputFolderError)):
-            _err(str(e))
-            return EXIT_USAGE
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
-        _err(f"simulate failed: {type(e).__name__}{': ' + msg if msg else ''}")
-        return EXIT_FAILURE
+
+    def work():
+        check_target(out_dir, option=option, protect=protect)
+        sim = run_simulation(cfg, inputs)
+        write_simulation(sim, out_dir, option)
+        return sim
+    code, sim = _locked(out_dir, option, "simulate", work)
+    if code is not None:
+        return code
     for w in sim.warnings:
         print(f"warning: {w}", file=sys.stderr)
     text = error_text(sim)

@@ -83,6 +83,7 @@ class SimulationRun:
     """One finished ``simulate`` run: the inputs, the :class:`~servo_design.sim.result.SimulationResult`, figures."""
 
     name: str
+    config: str
     inputs: SimulationInputs
     result: Any
     state_names: tuple
@@ -228,7 +229,7 @@ def run_simulation(cfg: RunConfig, inputs: SimulationInputs) -> SimulationRun:
     sensor, seed = sensor_from_config(cfg.sensor) if inputs.method is not None else (None, 0)
     res = simulate(plant, ctrl, inputs.scenario, x0=inputs.x0, sensor=sensor, seed=seed)
     fe = following_error(res, inputs.signal) if inputs.method is not None else None
-    return SimulationRun(cfg.name, inputs, res, plant.state_names, plant.state_units, plant.is_motor, fe,
+    return SimulationRun(cfg.name, cfg.source, inputs, res, plant.state_names, plant.state_units, plant.is_motor, fe,
                          warnings=list(res.warnings))
 
 
@@ -377,7 +378,7 @@ def render_page(run: SimulationRun, figures: list[tuple[str, str]]) -> str:
     label = ("none (open loop)" if run.inputs.method is None else
              f"{CONTROLLER_LABELS.get(run.inputs.method, run.inputs.method)}, scheduled over the operating grid "
              "as servo-design run designs it")
-    rows = [("input", f"{what}: {run.inputs.source}"), ("controller", label),
+    rows = [("config", run.config), ("input", f"{what}: {run.inputs.source}"), ("controller", label),
             ("simulated", f"{float(r.t[-1]):g} s, {len(r.t)} samples of {info['sample_time'] * 1e3:g} ms"),
             ("start", f"x_p = {float(r.x[0, 0]) * _display(run, 'x_p')[1]:.6g} {_display(run, 'x_p')[0]}, "
                       f"p_A = {float(r.x[0, 2]) * 1e-5:.4g} bar, p_B = {float(r.x[0, 3]) * 1e-5:.4g} bar")]

@@ -25,6 +25,25 @@ def _check_finite(where: str, value: float) -> None:
         raise ValueError(f"{where} = {value!r}: expected a finite number")
 
 
+def _check_series(where: str, times, values, what: str) -> None:
+    """1-D finite ``times`` (strictly increasing) and ``values`` of the same length >= 2."""
+    tt, vv = np.asarray(times, float), np.asarray(values, float)
+    if tt.ndim != 1 or tt.shape != vv.shape or tt.size < 2:
+        raise ValueError(f"{where}: times ({tt.size}) and {what} ({vv.size}) must be 1-D of the same length >= 2")
+    if not (np.all(np.isfinite(tt)) and np.all(np.isfinite(vv)) and np.all(np.diff(tt) > 0)):
+        raise ValueError(f"{where}.times: expected finite, strictly increasing times [s] and finite {what}")
+
+
+def _piecewise(times, values, t):
+    """(value, slope) of the piecewise-linear signal through (times, values) at ``t``; held outside."""
+    tt, vv = np.asarray(times, float), np.asarray(values, float)
+    r = np.interp(t, tt, vv)
+    slope = np.diff(vv) / np.diff(tt)
+    seg = np.clip(np.searchsorted(tt, t, side="right") - 1, 0, slope.size - 1)
+    inside = (t >= tt[0]) & (t < tt[-1])
+    return r, np.where(inside, slope[seg], 0.0)
+
+
 @dataclass(frozen=True)
 class Scenario:
     """Base scenario: hold the start position for ``duration``.
@@ -188,12 +207,7 @@ class TrajectoryScenario(Scenario):
 
     def __post_init__(self):
         super().__post_init__()
-        tt, pp = np.asarray(self.times, float), np.asarray(self.positions, float)
-        if tt.ndim != 1 or tt.shape != pp.shape or tt.size < 2:
-            raise ValueError(f"TrajectoryScenario: times ({tt.size}) and positions ({pp.size}) must be "
-                             "1-D of the same length >= 2")
-        if not (np.all(np.isfinite(tt)) and np.all(np.isfinite(pp)) and np.all(np.diff(tt) > 0)):
-            raise ValueError("TrajectoryScenario.times: expected finite, strictly increasing times [s]")
+        _check_series("TrajectoryScenario", self.times, self.positions, "positions")
 
     @classmethod
     def from_csv(cls, path, time_column: str = "time", position_column: str = "position",
@@ -212,14 +226,9 @@ class TrajectoryScenario(Scenario):
         return float(self.positions[0]) if self.start is None else float(self.start)
 
     def reference(self, t, stroke: float):
-        t = np.asarray(t, float)
-        tt, pp = np.asarray(self.times, float), np.asarray(self.positions, float)
-        r = np.interp(t, tt, pp)
-        slope = np.diff(pp) / np.diff(tt)
-        seg = np.clip(np.searchsorted(tt, t, side="right") - 1, 0, slope.size - 1)
-        inside = (t >= tt[0]) & (t < tt[-1])
-        r = r + (self.start_position(stroke) - pp[0]) if self.start is not None else r
-        return r, np.where(inside, slope[seg], 0.0)
+        r, rdot = _piecewise(self.times, self.positions, np.asarray(t, float))
+        r = r + (self.start_position(stroke) - float(self.positions[0])) if self.start is not None else r
+        return r, rdot
 
 
 @dataclass(frozen=True)
@@ -256,9 +265,8 @@ class ChirpScenario(Scenario):
 
     def __post_init__(self):
         super().__post_init__()
-        _check_positive("ChirpScenario.amplitude", self.amplitude)
-        _check_positive("ChirpScenario.f0", self.f0)
-        _check_positive("ChirpScenario.f1", self.f1)
+        for key in ("amplitude", "f0", "f1"):
+            _check_positive(f"ChirpScenario.{key}", getattr(self, key))
 
     def frequency(self, t):
         """Instantaneous frequency [Hz] at times ``t`` [s]."""
@@ -292,17 +300,11 @@ class SampledScenario(Scenario):
 
     def __post_init__(self):
         super().__post_init__()
-        tt, vv = np.asarray(self.times, float), np.asarray(self.values, float)
-        if tt.ndim != 1 or tt.shape != vv.shape or tt.size < 2:
-            raise ValueError(f"SampledScenario: times ({tt.size}) and values ({vv.size}) must be "
-                             "1-D of the same length >= 2")
-        if not (np.all(np.isfinite(tt)) and np.all(np.isfinite(vv)) and np.all(np.diff(tt) > 0)):
-            raise ValueError("SampledScenario.times: expected finite, strictly increasing times [s] and "
-                             "finite values")
+        _check_series("SampledScenario", self.times, self.values, "values")
         if self.forces is not None:
             ff = np.asarray(self.forces, float)
-            if ff.shape != tt.shape or not np.all(np.isfinite(ff)):
-                raise ValueError(f"SampledScenario.forces: expected {tt.size} finite forces [N]")
+            if ff.shape != np.shape(self.times) or not np.all(np.isfinite(ff)):
+                raise ValueError(f"SampledScenario.forces: expected {len(self.times)} finite forces [N]")
 
     def start_position(self, stroke: float) -> float:
         if self.start is None and self.signal == "x_p":
@@ -310,12 +312,7 @@ class SampledScenario(Scenario):
         return super().start_position(stroke)
 
     def reference(self, t, stroke: float):
-        t = np.asarray(t, float)
-        tt, vv = np.asarray(self.times, float), np.asarray(self.values, float)
-        slope = np.diff(vv) / np.diff(tt)
-        seg = np.clip(np.searchsorted(tt, t, side="right") - 1, 0, slope.size - 1)
-        inside = (t >= tt[0]) & (t < tt[-1])
-        return np.interp(t, tt, vv), np.where(inside, slope[seg], 0.0)
+        return _piecewise(self.times, self.values, np.asarray(t, float))
 
     def force(self, t):
         if self.forces is None:
