@@ -69,8 +69,8 @@ def _parser() -> argparse.ArgumentParser:
                                         "controller (default output reports/<name>-simulate/)")
     m.add_argument("config", help="YAML config file")
     src = m.add_mutually_exclusive_group(required=True)
-    src.add_argument("--command", dest="command_file", metavar="FILE.csv", help="valve command over time, columns t [s], u_v [-] "
-                                                            "(optional F_ext [kN]); an open-loop run")
+    src.add_argument("--command", dest="command_file", metavar="FILE.csv",   # dest: "command" is the subcommand
+                     help="valve command over time, columns t [s], u_v [-] (optional F_ext [kN]); an open-loop run")
     src.add_argument("--reference", metavar="FILE.csv", help="reference over time, columns t [s], r [mm] (the "
                                                               "loop's unit; optional F_ext [kN])")
     src.add_argument("--profile", metavar="ENTRY", help="one verification.scenarios entry as YAML, e.g. "

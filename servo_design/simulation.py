@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import MAX_SIM_SAMPLES, ConfigError, RunConfig, parse_scenario, read_yaml, show
+from .config import DESIGN_PARAMS, MAX_SIM_SAMPLES, ConfigError, RunConfig, parse_scenario, read_yaml, show
 from .datafiles import DataFileError, read_signals, write_signals
 from .workflow import CONTROLLER_LABELS
 
@@ -114,8 +114,8 @@ def _check_samples(path: str, t_end: float, cfg: RunConfig) -> None:
     h = cfg.design["sample_time"]
     if t_end / h > MAX_SIM_SAMPLES:
         raise DataFileError(path, f"{path}: column t: the last time {t_end:g} s is {t_end / h:.3g} samples of "
-                                  f"design.sample_time = {show(h, 's')}, expected at most {MAX_SIM_SAMPLES} samples "
-                                  "(the simulator's step limit)")
+                                  f"design.sample_time = {show(h, DESIGN_PARAMS['sample_time'])}, expected at most "
+                                  f"{MAX_SIM_SAMPLES} samples (the simulator's step limit)")
 
 
 def _sampled(path: str, column: str, signal: str, cfg: RunConfig, plant):
@@ -359,7 +359,8 @@ code { background: #f4f4f4; padding: 0 0.2em; } .warn { color: #a30; }
 {% for k, v in rows %}<tr><th>{{ k }}</th><td>{{ v }}</td></tr>
 {% endfor %}</table>
 {% if warnings %}<h2>Warnings</h2><ul>{% for w in warnings %}<li class="warn">{{ w }}</li>{% endfor %}</ul>{% endif %}
-{% for file, caption in figures %}<figure><img src="{{ file }}" alt="{{ caption }}"><figcaption>{{ caption }}</figcaption></figure>
+{% for file, caption in figures %}<figure><img src="{{ file }}" alt="{{ caption }}">
+<figcaption>{{ caption }}</figcaption></figure>
 {% endfor %}
 <p>Data: <a href="trajectory.csv">trajectory.csv</a> (SI, gauge pressures; columns
 {% for c in columns %}<code>{{ c }}</code>{{ ", " if not loop.last }}{% endfor %}).</p>

@@ -142,7 +142,8 @@ def test_open_loop_flow_balance_and_saturation(cfg_dir):
     header, d = _trajectory(cfg_dir / "ol" / "trajectory.csv")
     t, x_p, v_p, u_v = d[:, 0], d[:, 2], d[:, 3], d[:, header.index("u_v [-]")]
     assert x_p[0] == 0.25 and v_p[0] == 0.0                        # at rest, mid-stroke
-    for t_end, u, v_ref in ((0.4, 0.2, 0.2 * V_MAX_EXTEND), (0.6, 1.0, V_MAX_EXTEND), (1.0, -0.2, -0.2 * V_MAX_RETRACT)):
+    segments = ((0.4, 0.2, 0.2 * V_MAX_EXTEND), (0.6, 1.0, V_MAX_EXTEND), (1.0, -0.2, -0.2 * V_MAX_RETRACT))
+    for t_end, u, v_ref in segments:
         k = np.searchsorted(t, t_end - 1e-9)
         window = slice(k - 50, k)                                  # the last 50 ms of each segment
         assert np.all(u_v[window] == u)
@@ -222,7 +223,7 @@ BAD_IN_PROCESS = [
     ("negative-time", ["--command", "c.csv"], b"t [s],u_v [-]\n-1,0\n1,0\n",
      "c.csv: row 2, column t [s]: -1 s is negative, expected times >= 0"),
     ("too-long", ["--command", "c.csv"], b"t [s],u_v [-]\n0,0\n3000,0\n",
-     "c.csv: column t: the last time 3000 s is 3e+06 samples of design.sample_time = 0.001 s, expected at most "
+     "c.csv: column t: the last time 3000 s is 3e+06 samples of design.sample_time = 1 ms, expected at most "
      "2000000 samples (the simulator's step limit)"),
     ("missing-file", ["--command", "nothere.csv"], None,
      "nothere.csv: cannot read the file (No such file or directory)"),
