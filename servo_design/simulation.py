@@ -92,10 +92,6 @@ class SimulationRun:
     following_error: dict | None
     warnings: list[str] = field(default_factory=list)
 
-    @property
-    def controller_label(self) -> str:
-        return "open loop" if self.inputs.method is None else self.inputs.method
-
 
 # =============================================================================
 # inputs
@@ -105,7 +101,7 @@ def reference_unit(signal: str, motor: bool = False) -> str:
     return REFERENCE_UNITS[signal][1 if motor else 0]
 
 
-def _start(cfg: RunConfig, plant=None) -> float | None:
+def _start(cfg: RunConfig) -> float | None:
     """``simulation.initial.x_p``, else None (the scenario's own rule: first position value or mid-stroke)."""
     return cfg.simulation["initial"]["x_p"]
 
@@ -127,7 +123,7 @@ def _sampled(path: str, column: str, signal: str, cfg: RunConfig, plant):
     _check_samples(path, float(t[-1]), cfg)
     forces = None if "F_ext" not in d else tuple((d["F_ext"] - plant.load.force).tolist())
     return make_scenario("sampled", times=tuple(t.tolist()), values=tuple(d[column].tolist()), forces=forces,
-                         signal=signal, duration=float(t[-1]), start=_start(cfg, plant))
+                         signal=signal, duration=float(t[-1]), start=_start(cfg))
 
 
 def _profile(text: str, cfg: RunConfig, plant, signal: str):
@@ -135,7 +131,7 @@ def _profile(text: str, cfg: RunConfig, plant, signal: str):
     from .sim.closed_loop import rest_state
     from .workflow import scenario_for
     entry = parse_scenario(read_yaml(text, "--profile"), cfg, where="--profile")
-    x_start = _start(cfg, plant)
+    x_start = _start(cfg)
     if x_start is None:
         x_start = 0.5 * plant.stroke         # mid-stroke (a motor: mid-span), as a sampled scenario starts
     x, _, _ = rest_state(plant, x_start, plant.load.force)
