@@ -1519,6 +1519,9 @@ def scenario_label(s: dict, motor: bool = False) -> str:
         return f"ramp {float(s.get('velocity', 0.0)) * 1e3:+.0f} mm/s"
     if typ == "sine":
         return f"sine {float(s.get('amplitude', 0.0)) * 1e3:.1f} mm, {float(s.get('frequency', 0.0)):g} Hz"
+    if typ == "chirp":
+        return (f"chirp {float(s.get('amplitude', 0.0)) * 1e3:.1f} mm, {float(s.get('f0', 0.0)):g} ... "
+                f"{float(s.get('f1', 0.0)):g} Hz")
     return str(typ).replace("_", " ")
 
 
