@@ -112,6 +112,10 @@ def test_reference_file_cli_equals_api(cfg_dir):
     names = sorted(p.name for p in (cfg_dir / "ref_out").iterdir())
     assert names == sorted([".servo-design-manifest.json", "trajectory.csv", "report.html", "position.png",
                             "valve.png", "pressures.png", "following_error.png"])
+    # the output format reads back as an input: trajectory.csv as a reference gives the same run
+    rc, _, err = _run(["cfg.yaml", "--reference", "ref_out/trajectory.csv", "--out", "again"], cfg_dir)
+    assert rc == 0, err
+    assert np.array_equal(_trajectory(cfg_dir / "again" / "trajectory.csv")[1], cli)
 
 
 def test_profile_cli_equals_api(cfg_dir):
