@@ -25,6 +25,25 @@ def _check_finite(where: str, value: float) -> None:
         raise ValueError(f"{where} = {value!r}: expected a finite number")
 
 
+def _check_series(where: str, times, values, what: str) -> None:
+    """1-D finite ``times`` (strictly increasing) and ``values`` of the same length >= 2."""
+    tt, vv = np.asarray(times, float), np.asarray(values, float)
+    if tt.ndim != 1 or tt.shape != vv.shape or tt.size < 2:
+        raise ValueError(f"{where}: times ({tt.size}) and {what} ({vv.size}) must be 1-D of the same length >= 2")
+    if not (np.all(np.isfinite(tt)) and np.all(np.isfinite(vv)) and np.all(np.diff(tt) > 0)):
+        raise ValueError(f"{where}.times: expected finite, strictly increasing times [s] and finite {what}")
+
+
+def _piecewise(times, values, t):
+    """(value, slope) of the piecewise-linear signal through (times, values) at ``t``; held outside."""
+    tt, vv = np.asarray(times, float), np.asarray(values, float)
+    r = np.interp(t, tt, vv)
+    slope = np.diff(vv) / np.diff(tt)
+    seg = np.clip(np.searchsorted(tt, t, side="right") - 1, 0, slope.size - 1)
+    inside = (t >= tt[0]) & (t < tt[-1])
+    return r, np.where(inside, slope[seg], 0.0)
+
+
 @dataclass(frozen=True)
 class Scenario:
     """Base scenario: hold the start position for ``duration``.
@@ -188,12 +207,7 @@ class TrajectoryScenario(Scenario):
 
     def __post_init__(self):
         super().__post_init__()
-        tt, pp = np.asarray(self.times, float), np.asarray(self.positions, float)
-        if tt.ndim != 1 or tt.shape != pp.shape or tt.size < 2:
-            raise ValueError(f"TrajectoryScenario: times ({tt.size}) and positions ({pp.size}) must be "
-                             "1-D of the same length >= 2")
-        if not (np.all(np.isfinite(tt)) and np.all(np.isfinite(pp)) and np.all(np.diff(tt) > 0)):
-            raise ValueError("TrajectoryScenario.times: expected finite, strictly increasing times [s]")
+        _check_series("TrajectoryScenario", self.times, self.positions, "positions")
 
     @classmethod
     def from_csv(cls, path, time_column: str = "time", position_column: str = "position",
@@ -212,14 +226,9 @@ class TrajectoryScenario(Scenario):
         return float(self.positions[0]) if self.start is None else float(self.start)
 
     def reference(self, t, stroke: float):
-        t = np.asarray(t, float)
-        tt, pp = np.asarray(self.times, float), np.asarray(self.positions, float)
-        r = np.interp(t, tt, pp)
-        slope = np.diff(pp) / np.diff(tt)
-        seg = np.clip(np.searchsorted(tt, t, side="right") - 1, 0, slope.size - 1)
-        inside = (t >= tt[0]) & (t < tt[-1])
-        r = r + (self.start_position(stroke) - pp[0]) if self.start is not None else r
-        return r, np.where(inside, slope[seg], 0.0)
+        r, rdot = _piecewise(self.times, self.positions, np.asarray(t, float))
+        r = r + (self.start_position(stroke) - float(self.positions[0])) if self.start is not None else r
+        return r, rdot
 
 
 @dataclass(frozen=True)
@@ -241,14 +250,85 @@ class LoadStepScenario(Scenario):
         return self.load_force + np.where(t >= self.t_step, self.force_step, 0.0)
 
 
+@dataclass(frozen=True)
+class ChirpScenario(Scenario):
+    """Linear-frequency sweep ``start + amplitude sin(phi(t))`` [m] from ``f0`` to ``f1`` over ``duration``.
+
+    ``phi(t) = 2 pi (f0 t + (f1 - f0) t^2 / (2 duration))``: the instantaneous
+    frequency ``f0 + (f1 - f0) t / duration`` [Hz] rises (or falls) linearly.
+    """
+
+    amplitude: float = 0.005
+    f0: float = 0.5
+    f1: float = 10.0
+    name = "chirp"
+
+    def __post_init__(self):
+        super().__post_init__()
+        for key in ("amplitude", "f0", "f1"):
+            _check_positive(f"ChirpScenario.{key}", getattr(self, key))
+
+    def frequency(self, t):
+        """Instantaneous frequency [Hz] at times ``t`` [s]."""
+        return self.f0 + (self.f1 - self.f0) * np.asarray(t, float) / self.duration
+
+    def reference(self, t, stroke: float):
+        t = np.asarray(t, float)
+        k = (self.f1 - self.f0) / self.duration
+        phi = 2.0 * np.pi * (self.f0 * t + 0.5 * k * t * t)
+        return (self.reference_base(stroke) + self.amplitude * np.sin(phi),
+                self.amplitude * 2.0 * np.pi * (self.f0 + k * t) * np.cos(phi))
+
+
+@dataclass(frozen=True)
+class SampledScenario(Scenario):
+    """A measured or prescribed signal: piecewise linear through (times [s], values), force likewise.
+
+    The reference ``r`` is ``values`` in the SI unit of ``signal`` (``x_p``, ``v_p``,
+    ``F_L``, ``p_L``), or the valve command [-] itself for an open-loop run
+    (``signal="u_v"``, with :func:`servo_design.controller.open_loop`). Before the
+    first time the first value holds, after the last the last. ``forces`` (same
+    length as ``times``), when given, is the external force in addition to
+    ``Load.force`` [N]; ``load_force`` is then unused. The start position is the
+    first value for a position reference, else ``start`` (None: mid-stroke).
+    """
+
+    times: tuple = (0.0, 1.0)
+    values: tuple = (0.0, 0.0)
+    forces: tuple | None = None
+    name = "sampled"
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check_series("SampledScenario", self.times, self.values, "values")
+        if self.forces is not None:
+            ff = np.asarray(self.forces, float)
+            if ff.shape != np.shape(self.times) or not np.all(np.isfinite(ff)):
+                raise ValueError(f"SampledScenario.forces: expected {len(self.times)} finite forces [N]")
+
+    def start_position(self, stroke: float) -> float:
+        if self.start is None and self.signal == "x_p":
+            return float(self.values[0])
+        return super().start_position(stroke)
+
+    def reference(self, t, stroke: float):
+        return _piecewise(self.times, self.values, np.asarray(t, float))
+
+    def force(self, t):
+        if self.forces is None:
+            return super().force(t)
+        return np.interp(np.asarray(t, float), np.asarray(self.times, float), np.asarray(self.forces, float))
+
+
 SCENARIOS = {c.name: c for c in (Scenario, StepScenario, EndStopScenario, RampScenario, SineScenario,
-                                 TrajectoryScenario, LoadStepScenario)}
+                                 TrajectoryScenario, LoadStepScenario, ChirpScenario,
+                                 SampledScenario)}
 
 
 def make_scenario(type: str, **si_kwargs) -> Scenario:
     """Build a named scenario from SI keyword arguments (the config layer's entry point).
 
-    ``type`` is one of ``hold, step, end_stop, ramp, sine, trajectory, load_step``;
+    ``type`` is one of ``hold, step, end_stop, ramp, sine, trajectory, load_step, chirp, sampled``;
     ``trajectory`` also accepts ``csv=<path>`` (columns ``time``, ``position``).
     """
     if type not in SCENARIOS:
