@@ -2,23 +2,22 @@
 
 All margins are computed from the loop transfer function ``L(jw)`` broken at
 the plant input (``L = -K_y P_y``, the negative-feedback convention
-``S = 1 / (1 + L)``) on a dense logarithmic frequency grid, with every
-crossing located by interpolation and then refined on the exact response. The
-same arithmetic runs batched over a grid of loops (:func:`margins_batch`), so a
-whole gain schedule is analysed in a few numpy calls.
-
-Why not ``control.stability_margins``: with an integrator in the loop the phase
-tends to -180 deg as w -> 0 (PI on an integrating plant) and python-control
-reports a spurious phase crossover there (#784); it also needs scaled states.
-Here a phase crossover is counted only where the unwrapped phase actually
-passes -180 + k 360 deg between two grid frequencies above zero.
-:func:`sweep_margins` is an independent brute-force cross-check.
+``S = 1 / (1 + L)``); a sampled loop is ``-K_y(z) G_y(z)`` with the ZOH-sampled
+plant at ``z = e^{jw dt}``. Gain and phase margins follow python-control's
+``stability_margins`` convention (:mod:`servo_design.margins`): every crossing on a
+dense grid, refined on the exact response; the reported PM and GM are the signed
+margins of the crossings with the smallest magnitude, each with its own frequency.
+Unlike python-control, a phase crossover at w = 0 (an integrator in the loop,
+#784) is not counted. :func:`margins_batch` is the tuners' fast screen on a grid
+(no refinement); :func:`sweep_margins` is an independent brute-force cross-check.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from . import margins as mgn
 
 #: Relative tolerance on a closed-loop pole at the stability boundary: a pressure-level
 #: mode of a zero-leakage critical-centre valve at rest is a pure, uncontrollable
@@ -60,23 +59,23 @@ class LoopAnalysis:
     Attributes
     ----------
     gain_margin_db : float
-        The gain margin closest to 0 dB over all phase crossovers [dB]: positive
-        is a gain-increase margin, negative a gain-reduction margin (|L| > 1 at a
+        The gain margin with the smallest |GM_dB| over all phase crossovers at w > 0 [dB]:
+        positive is a gain-increase margin, negative a gain-reduction margin (|L| > 1 at a
         -180 deg crossing, conditionally stable loop); inf without phase crossover.
     upper_gain_margin_db, lower_gain_margin_db : float
         Smallest gain increase [dB, >= 0] and gain reduction [dB, <= 0] to instability
         (inf / -inf if none).
     phase_margin_deg : float
-        Smallest phase change (lead or lag) that destabilises, over all gain crossovers
-        [deg]: ``min |180 + arg L(jw_c)|`` (wrapped to +-180) for a stable loop, the
-        signed value for an unstable one; inf if |L| never crosses 1.
+        The phase margin ``180 + arg L(jw_c)`` wrapped to [-180, 180) [deg] of the gain
+        crossover with the smallest |PM|, sign kept (negative: the crossing lies on the
+        lead side of -1, robust to delay but not to phase lead); inf if |L| never crosses 1.
     crossover_hz : float
-        Gain crossover frequency with the smallest phase margin [Hz].
+        Frequency of that gain crossover [Hz].
     phase_crossover_hz : float
         Phase crossover of :attr:`gain_margin_db` [Hz] (nan if none).
     delay_margin_s : float
         Smallest extra loop delay that destabilises: min over gain crossovers
-        of PM / w_c [s].
+        of PM / w_c, with PM + 360 deg for a crossing on the lead side [s].
     disk_margin : float
         Balanced (skew 0) disk margin alpha = 1 / max |S - T| / 2 [-].
     disk_gain_margin_db, disk_phase_margin_deg : float
@@ -90,7 +89,8 @@ class LoopAnalysis:
     stable : bool
     step : StepMetrics or None
     gain_crossings, phase_crossings : list of tuple
-        Every (frequency [Hz], phase margin [deg]) and (frequency [Hz], gain margin [dB]).
+        Every (frequency [Hz], phase margin [deg]) and (frequency [Hz], gain margin [dB]),
+        by frequency.
     sample_time : float or None
         Set when the loop includes the sampled controller and its hold [s].
     """
@@ -125,6 +125,12 @@ class LoopAnalysis:
         if self.step is not None:
             out.update({f"step_{k}": float(v) for k, v in vars(self.step).items()})
         return out
+
+    @property
+    def crossings(self) -> list[dict]:
+        """Every crossing as ``{type, frequency_hz, phase_margin_deg | gain_margin_db}``."""
+        return ([mgn.Crossing("gain", f, p).as_dict() for f, p in self.gain_crossings]
+                + [mgn.Crossing("phase", f, g).as_dict() for f, g in self.phase_crossings])
 
 
 # ---------------------------------------------------------------------------
@@ -356,68 +362,6 @@ def disk_margin_bounds(alpha):
 
 
 # ---------------------------------------------------------------------------
-# refinement on the exact response
-# ---------------------------------------------------------------------------
-def _refine(fun, w0, w1, iters=40):
-    """Root of a real function of log w between two bracketing frequencies (bisection-secant)."""
-    a, b = np.log(w0), np.log(w1)
-    fa, fb = fun(np.exp(a)), fun(np.exp(b))
-    if fa == 0:
-        return w0
-    if fb == 0 or not np.isfinite(fa * fb) or fa * fb > 0:
-        return np.exp(a + (b - a) * _interp_cross(fa, fb))
-    for _ in range(iters):
-        m = 0.5 * (a + b)
-        fm = fun(np.exp(m))
-        if fa * fm <= 0:
-            b, fb = m, fm
-        else:
-            a, fa = m, fm
-        if b - a < 1e-12:
-            break
-    return np.exp(0.5 * (a + b))
-
-
-def crossings(Lfun, omega) -> tuple[list, list]:
-    """Every gain and phase crossover of ``Lfun``, refined on the exact response.
-
-    Parameters
-    ----------
-    Lfun : callable
-        ``Lfun(w: ndarray) -> complex ndarray``, the loop response [-].
-    omega : ndarray
-        Dense increasing search grid [rad/s].
-
-    Returns
-    -------
-    gain_crossings : list of (w [rad/s], phase margin [deg])
-    phase_crossings : list of (w [rad/s], gain margin [dB])
-    """
-    omega = np.asarray(omega, float)
-    L = Lfun(omega)
-    mag = 20 * np.log10(np.maximum(np.abs(L), 1e-300))
-    ph = np.degrees(np.unwrap(np.angle(L)))
-    gcs, pcs = [], []
-    for i in np.nonzero((mag[:-1] > 0) != (mag[1:] > 0))[0]:
-        w = _refine(lambda x: 20 * np.log10(abs(Lfun(np.array([x]))[0])), omega[i], omega[i + 1])
-        # phase continued from the unwrapped grid value, so the multiple of 360 stays right
-        p = ph[i] + np.degrees(np.angle(Lfun(np.array([w]))[0] / L[i]))
-        pm = np.mod(p + 180.0, 360.0)
-        gcs.append((float(w), float(pm - 360.0 if pm > 180.0 else pm)))
-    q = (ph + 180.0) / 360.0
-    for i in np.nonzero(np.floor(q[:-1]) != np.floor(q[1:]))[0]:
-        level = max(np.floor(q[i]), np.floor(q[i + 1]))
-        target = level * 360.0 - 180.0
-
-        def phase_err(x, i=i, target=target):
-            return ph[i] + np.degrees(np.angle(Lfun(np.array([x]))[0] / L[i])) - target
-
-        w = _refine(phase_err, omega[i], omega[i + 1])
-        pcs.append((float(w), float(-20 * np.log10(abs(Lfun(np.array([w]))[0])))))
-    return gcs, pcs
-
-
-# ---------------------------------------------------------------------------
 # one loop, complete
 # ---------------------------------------------------------------------------
 def closed_loop(plant, controller, n_ref=1):
@@ -456,15 +400,20 @@ def closed_loop(plant, controller, n_ref=1):
     return A, B, C, D.reshape(-1, n_ref) if n else D
 
 
-def loop_response(plant, controller, omega, n_ref=1, dt=None) -> np.ndarray:
-    """``L(jw) = -K_y(jw) P(jw)`` at the plant input; with ``dt`` the controller is
-    discrete (evaluated at ``e^{jw dt}``) and the zero-order hold is included."""
-    P = ss_response(plant.A, plant.B, plant.C, plant.D, omega)[..., :, 0]           # (n_w, m)
+def loop_response(plant, controller, omega, n_ref=1, dt=None, hold=True) -> np.ndarray:
+    """``L(jw) = -K_y(jw) P(jw)`` at the plant input.
+
+    With ``dt`` the controller is discrete (evaluated at ``e^{jw dt}``). ``hold=True``: the
+    plant is continuous and the zero-order hold's response is applied (the hybrid loop);
+    ``hold=False``: ``plant`` is the ZOH-sampled plant, evaluated at ``e^{jw dt}`` too (the
+    sampled loop ``-K_y(z) G_y(z)``, exact at the sampling instants).
+    """
+    P = ss_response(plant.A, plant.B, plant.C, plant.D, omega, dt=None if hold else dt)[..., :, 0]  # (n_w, m)
     Kd = ss_response(controller.A, np.asarray(controller.B)[:, n_ref:] if np.size(controller.A) else
                      np.zeros((0, np.shape(controller.D)[-1] - n_ref)),
                      controller.C, np.asarray(controller.D)[:, n_ref:], omega, dt=dt)[..., 0, :]
     L = -np.sum(Kd * P, axis=-1)
-    if dt:
+    if dt and hold:
         L = L * zoh_response(omega, dt)
     return L
 
@@ -505,24 +454,23 @@ def analyze_loop(plant, controller, n_ref=1, controlled=0, dt=None, step=True, o
     if omega is None:
         omega = frequency_grid(poles_ol, dt=dt)
 
-    def Lfun(w):
-        return loop_response(plant, controller, w, n_ref=n_ref, dt=dt)
-
-    L = Lfun(omega)
-    b = margins_batch(omega, L)
-    gcs, pcs = crossings(Lfun, omega)
-    pm = min((abs(p) for _, p in gcs), default=np.inf)
-    wc = min(gcs, key=lambda c: abs(c[1]))[0] if gcs else np.nan
-    # a delay only adds lag: the lag to reach -180 is pm, or pm + 360 at a crossing above it
-    dms = [np.radians(p if p > 0 else p + 360.0) / w for w, p in gcs]
-    gms = [g for _, g in pcs]
-    gm_up = min((g for g in gms if g >= 0), default=np.inf)
-    gm_low = max((g for g in gms if g < 0), default=-np.inf)
-    gsel = min(pcs, key=lambda c: abs(c[1])) if pcs else (np.nan, np.inf)
-    # closed loop r -> y_controlled
+    pd = None
     if dt:
         pd = plant_d if plant_d is not None else ct.sample_system(ct.ss(plant.A, plant.B, plant.C, plant.D), dt,
                                                                   method="zoh")
+
+    def Lfun(w):
+        # the sampled loop is -K_y(z) G_y(z) with the ZOH-sampled plant, at z = e^{jw dt}
+        return loop_response(pd if dt else plant, controller, w, n_ref=n_ref, dt=dt, hold=False)
+
+    L = Lfun(omega)
+    b = margins_batch(omega, L)
+    mm, cr = mgn.margins_batch(omega, L[None, :], lambda q, w: Lfun(w))
+    sel = {k: float(v[0]) for k, v in mm.items()}
+    gcs = [(2 * np.pi * c.frequency_hz, c.margin) for c in cr[0] if c.type == "gain"]
+    pcs = [(2 * np.pi * c.frequency_hz, c.margin) for c in cr[0] if c.type == "phase"]
+    # closed loop r -> y_controlled
+    if dt:
         A, B, C, D = closed_loop(pd, controller, n_ref)
         cl = ct.ss(A, B[:, :1], C[controlled:controlled + 1], D[controlled:controlled + 1, :1], dt)
         poles = np.linalg.eigvals(A)
@@ -532,16 +480,14 @@ def analyze_loop(plant, controller, n_ref=1, controlled=0, dt=None, step=True, o
         cl = ct.ss(A, B[:, :1], C[controlled:controlled + 1], D[controlled:controlled + 1, :1])
         poles = np.linalg.eigvals(A)
         stable = bool(np.all(poles.real < MARGINAL * np.max(np.abs(poles))))
-    if not stable:
-        pm = min((p for _, p in gcs), default=np.inf)      # unstable: the signed value, as it is
     T_ry = ss_response(cl.A, cl.B, cl.C, cl.D, omega, dt=dt)[:, 0, 0]
     bw = float(bandwidth_batch(omega, T_ry))
     dgm, dpm = disk_margin_bounds(b["dmargin"])
     st = step_metrics(cl, bw) if (step and stable) else None
     return LoopAnalysis(
-        gain_margin_db=float(gsel[1]), upper_gain_margin_db=float(gm_up), lower_gain_margin_db=float(gm_low),
-        phase_margin_deg=float(pm), crossover_hz=float(wc) / (2 * np.pi),
-        phase_crossover_hz=float(gsel[0]) / (2 * np.pi), delay_margin_s=float(min(dms, default=np.inf)),
+        gain_margin_db=sel["gm"], upper_gain_margin_db=sel["gm_up"], lower_gain_margin_db=sel["gm_low"],
+        phase_margin_deg=sel["pm"], crossover_hz=sel["wc"] / (2 * np.pi),
+        phase_crossover_hz=sel["wpc"] / (2 * np.pi), delay_margin_s=sel["dm"],
         disk_margin=float(b["dmargin"]), disk_gain_margin_db=float(dgm), disk_phase_margin_deg=float(dpm),
         ms=float(b["ms"]), mt=float(b["mt"]), bandwidth_hz=bw / (2 * np.pi), closed_loop_poles=poles,
         stable=stable, step=st,

@@ -79,6 +79,7 @@ class DesignEntry:
     failed_specs: list[str]
     nonlinear: dict[str, Any] | None = None
     sampled: dict[str, float | None] | None = None
+    crossings: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def failed_keys(self) -> list[str]:
@@ -242,8 +243,10 @@ class RunResult:
                 if not vals:
                     specs.append({**s, "worst": None, "worst_index": None, "met": False})
                     continue
-                v, i = (min if s["kind"] == "min" else max)(vals)
-                # "met" follows the design layer's check (it applies its own tolerances), not a re-comparison
+                # margins are signed (python-control's convention): the worst is the smallest magnitude
+                mag = (lambda vi: abs(vi[0])) if s["key"] in ("phase_margin", "gain_margin") else None
+                v, i = (min if s["kind"] == "min" else max)(vals, key=mag)
+                # "met" follows the verdict (the same strict rule), not a re-comparison
                 met = len(vals) == len(entries) and not any(
                     s["key"] in d.failed_keys or "stability" in d.failed_keys for _, d in entries)
                 specs.append({**s, "worst": v, "worst_index": i, "met": met})
@@ -287,10 +290,10 @@ def _achieved(d: DesignEntry, key: str):
     """Achieved value of a spec; margins and bandwidth are the worse of the continuous and sampled loop."""
     sm = d.sampled or {}
     if key == "phase_margin":
-        return _worse_min(d.phase_margin_deg, sm.get("phase_margin_deg"))
+        return _worse_margin(d.phase_margin_deg, sm.get("phase_margin_deg"))
     if key == "gain_margin":
         gm = math.inf if d.gain_margin_db is None and d.phase_margin_deg is not None else d.gain_margin_db
-        return _worse_min(gm, sm.get("gain_margin_db"))
+        return _worse_margin(gm, sm.get("gain_margin_db"))
     if key == "bandwidth":
         return _worse_min(d.bandwidth_hz, sm.get("bandwidth_hz"))
     if key == "crossover":
@@ -304,6 +307,12 @@ def _achieved(d: DesignEntry, key: str):
     return None
 
 
+def _worse_margin(a, b):
+    """The margin of smaller magnitude, sign kept (None if neither exists)."""
+    vals = [v for v in (a, b) if v is not None]
+    return min(vals, key=abs) if vals else None
+
+
 def _worse_min(a, b):
     vals = [v for v in (a, b) if v is not None]
     return min(vals) if vals else None
@@ -314,7 +323,7 @@ def _worst_point(entries) -> int | None:
     if not entries:
         return None
     failing = [(p, d) for p, d in entries if not d.meets_specs] or entries
-    key = [(-(len(d.failed_specs)), d.phase_margin_deg if d.phase_margin_deg is not None else -1e9, p.index)
+    key = [(-(len(d.failed_specs)), abs(d.phase_margin_deg) if d.phase_margin_deg is not None else -1e9, p.index)
            for p, d in failing]
     return min(key)[2]
 
@@ -327,6 +336,7 @@ def _point_json(p: PointEntry) -> dict[str, Any]:
             "valve_coefficients": dict(p.valve_coefficients),
             "designs": {c: {"gains": d.gains, "gain_margin_db": d.gain_margin_db,
                             "phase_margin_deg": d.phase_margin_deg, "crossover_hz": d.crossover_hz,
+                            "crossings": d.crossings,
                             "bandwidth_hz": d.bandwidth_hz, "step": d.step, "sampled": d.sampled,
                             "nonlinear": d.nonlinear,
                             "meets_specs": d.meets_specs, "failed_specs": list(d.failed_specs)}
@@ -1053,21 +1063,27 @@ class _PointDesign:
                                                  u_limit=specs.valve_command_limit,
                                                  u_offset=float(mg.u_offset[i, j]), Aw=aw)
         m = {k: np.asarray(v)[i, j] for k, v in mg.margins.items()}
-        gm = min(float(m["gm_up"]), -float(m["gm_low"]))
-        self.analysis = _Ops(gain_margin_db=gm, upper_gain_margin_db=float(m["gm_up"]),
+        self.analysis = _Ops(gain_margin_db=float(m["gm"]), upper_gain_margin_db=float(m["gm_up"]),
                              phase_margin_deg=float(m["pm"]), crossover_hz=float(m["wc"]) / (2 * np.pi),
+                             phase_crossover_hz=float(m["wpc"]) / (2 * np.pi),
                              bandwidth_hz=float(m["bw"]) / (2 * np.pi), ms=float(m["ms"]),
-                             stable=bool(m["stable"]), step=None)
+                             stable=bool(m["stable"]), step=None, crossings=_crossing_dicts(mg.crossings, i, j))
         md = {k: np.asarray(v)[i, j] for k, v in (mg.margins_discrete or {}).items()}
         self.sampled = None if not md else {
-            "gain_margin_db": min(float(md["gm_up"]), -float(md["gm_low"])), "phase_margin_deg": float(md["pm"]),
-            "crossover_hz": float(md["wc"]) / (2 * np.pi), "bandwidth_hz": float(md["bw"]) / (2 * np.pi),
-            "stable": bool(md["stable"])}
+            "gain_margin_db": float(md["gm"]), "phase_margin_deg": float(md["pm"]),
+            "crossover_hz": float(md["wc"]) / (2 * np.pi), "phase_crossover_hz": float(md["wpc"]) / (2 * np.pi),
+            "bandwidth_hz": float(md["bw"]) / (2 * np.pi), "stable": bool(md["stable"]),
+            "crossings": _crossing_dicts(mg.crossings_discrete, i, j)}
         self.failed_specs = list(mg.failed.get((i, j), []))
         if self.analysis.stable:
             self.analysis.step = _step_metrics(owner.lin, ij, self, getattr(specs, "controlled", "x_p"))
             self.failed_specs += _step_failures(self.analysis.step, specs, self.failed_specs)
         self.meets_specs = not self.failed_specs
+
+
+def _crossing_dicts(crossings, i, j) -> list[dict]:
+    """The crossings of point (i, j) as results.json dicts (empty when not computed)."""
+    return [c.as_dict() for c in crossings[i][j]] if crossings is not None else []
 
 
 def _step_metrics(lin, ij, d, controlled: str = "x_p"):
@@ -1089,18 +1105,20 @@ def _step_metrics(lin, ij, d, controlled: str = "x_p"):
 
 
 def _step_failures(st, specs, already: list[str]) -> list[str]:
-    """Overshoot and settling-time checks the batched design layer does not make."""
+    """Overshoot and settling-time checks the batched design layer does not make (unrounded
+    values against the specs, no tolerance; the text shows digits enough to tell them apart)."""
+    from .design.specs import shown
     out = []
     if st is None:
         return out
     text = " ".join(already).lower()
     ov = _num(st.overshoot_pct)
-    if "overshoot" not in text and ov is not None and ov > 100 * specs.overshoot + 1e-9:
-        out.append(f"overshoot {ov:.1f} % > {100 * specs.overshoot:g} %")
+    if "overshoot" not in text and ov is not None and not (ov <= 100 * specs.overshoot):
+        out.append(f"overshoot {shown(ov, '>', 100 * specs.overshoot, '%')}")
     ts = _num(st.settling_time_s)
     if "settling" not in text and specs.settling_time is not None and not (ts is not None
                                                                            and ts <= specs.settling_time):
-        out.append(f"settling time {ts:.3g} s > {specs.settling_time:g} s" if ts is not None else
+        out.append(f"settling time {shown(ts, '>', specs.settling_time, 's')}" if ts is not None else
                    f"settling time: the step does not settle in the 2 % band (limit {specs.settling_time:g} s)")
     return out
 
@@ -1134,11 +1152,12 @@ def _design_entry(grid_design, ij, method) -> DesignEntry:
             "settling_time_s": _num(getattr(st, "settling_time_s", None))}
     sm = getattr(d, "sampled", None)
     if sm is not None:
-        sm = {k: (bool(v) if k == "stable" else _num(v)) for k, v in sm.items()}
+        sm = {k: (bool(v) if k == "stable" else v if k == "crossings" else _num(v)) for k, v in sm.items()}
     return DesignEntry(controller=method, gains={k: float(v) for k, v in d.gains.items()},
                        gain_margin_db=_num(a.gain_margin_db), phase_margin_deg=_num(a.phase_margin_deg),
                        crossover_hz=_num(a.crossover_hz), bandwidth_hz=_num(a.bandwidth_hz), step=step,
-                       meets_specs=bool(d.meets_specs), failed_specs=list(d.failed_specs), sampled=sm)
+                       meets_specs=bool(d.meets_specs), failed_specs=list(d.failed_specs), sampled=sm,
+                       crossings=list(getattr(a, "crossings", None) or []))
 
 
 def _spec_rows(specs) -> list[dict[str, Any]]:

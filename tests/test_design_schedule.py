@@ -86,11 +86,13 @@ def test_grid_designs_agree_with_single_designs(grid, gd):
             assert gd["lqi"].gains[f"K_{s_}"][i, j] == pytest.approx(want, rel=1e-6, abs=1e-9 * abs(K[0] / sc[0]))
         assert gd["lqi"].gains["K_i"][i, j] == pytest.approx(-K[6] / sc[0], rel=1e-5)
         # the grid PID (with dynamic pressure feedback here, all signals measured) keeps the
-        # phase margin at the valve input, continuous and sampled (it may exceed the target:
-        # the integral corner is capped for less overshoot); the single-point tuner hits it
+        # phase margin at the valve input, continuous and sampled, with no tolerance (|PM|: a
+        # crossing on the lead side of -1 has a negative PM; it may exceed the target: the
+        # integral corner is capped for less overshoot); the single-point tuner hits it
         pid = design_pid(grid.model(i, j), FULL, kind="pid", step=False)
-        assert gd["pid"].margins["pm"][i, j] >= 59.0 and gd["pid"].margins_discrete["pm"][i, j] >= 59.0
-        assert pid.analysis.phase_margin_deg == pytest.approx(60.0, abs=1.0)
+        assert abs(gd["pid"].margins["pm"][i, j]) >= FULL.phase_margin
+        assert abs(gd["pid"].margins_discrete["pm"][i, j]) >= FULL.phase_margin
+        assert abs(pid.analysis.phase_margin_deg) == pytest.approx(60.0, abs=1.0)
         assert gd["pid"].margins_discrete["stable"][i, j]
 
 

@@ -560,9 +560,9 @@ def pid_design_from_gains(method, kind, gains, plant_ss, specs, pt=None, discret
                               u_limit=specs.valve_command_limit, u_offset=u_off,
                               Aw=_anti_windup(kind, Ki, Kp, A.shape[0], dt),
                               info={"method": method, "discretization": discretization})
-    failed = list(extra_failed) + check_specs(a, specs, pm_tol=1.0)
+    failed = list(extra_failed) + check_specs(a, specs)
     if a_d is not None:
-        failed += check_specs(a_d, specs, label=f"sampled at {dt:g} s", pm_tol=1.0)
+        failed += check_specs(a_d, specs, label=f"sampled at {dt:g} s")
     g = {"Kp": Kp, "Ki": Ki, "Kd": Kd, "Tf": Tf}
     if k_ff is not None:
         g["K_ff"] = float(k_ff)

@@ -21,7 +21,7 @@ from ..controller import DiscreteController, grid_weights
 from . import pid as _pid
 from . import statefeedback as _sf
 from .models import LinearPoint
-from .specs import DesignSpecs
+from .specs import DesignSpecs, margin_failures, shown
 
 METHODS = ("pid", "pi", "p", "lqi", "lqr", "state_feedback")
 #: Frequencies of the batched analysis: log base grid + dense points per lightly damped pair.
@@ -202,18 +202,6 @@ def _modal_response(lam, V, VB, s):
     return np.einsum("pik,pwk->pwi", V, VB[:, None, :] / (s[..., None] - lam[:, None, :]))
 
 
-def _ss_batch_response(Ak, Bk, Ck, Dk, s):
-    """Response of small controllers (n_pts, nk...) at s (n_pts, n_w): (n_pts, n_w, n_in)."""
-    nk = Ak.shape[-1]
-    out = np.broadcast_to(Dk[:, None, 0, :], s.shape + (Dk.shape[-1],)).astype(complex)
-    if nk == 0:
-        return out
-    mu, W = np.linalg.eig(Ak)
-    WB = np.linalg.solve(W, Bk.astype(complex))                      # (n_pts, nk, n_in)
-    CW = np.einsum("pk,pkj->pj", Ck[:, 0, :].astype(complex), W)     # (n_pts, nk)
-    return out + np.einsum("pk,pkj,pwk->pwj", CW, WB, 1.0 / (s[..., None] - mu[:, None, :]))
-
-
 # ---------------------------------------------------------------------------
 # results
 # ---------------------------------------------------------------------------
@@ -240,7 +228,11 @@ class MethodGrid:
         at z0 = 0 needs it as the column of the constant input "one"
         (:meth:`MethodGrid.local_controller`).
     margins, margins_discrete : dict of ndarray (n1, n2)
-        ``pm, gm, gm_up, gm_low, ms, dm, wc, bw, dmargin, stable`` (frequencies in rad/s).
+        ``pm, gm, gm_up, gm_low, ms, dm, wc, wpc, wc_low, bw, dmargin, stable`` (frequencies in
+        rad/s; ``pm``, ``gm`` signed, python-control's convention, see :mod:`servo_design.margins`).
+        The sampled loop is ``-K_y(z) G_y(z)`` with the ZOH-sampled plant.
+    crossings, crossings_discrete : list of list of list of margins.Crossing
+        Every gain and phase crossover per point ``[i][j]``, continuous and sampled loop.
     failed : dict of (i, j) to list of str
     """
 
@@ -262,6 +254,8 @@ class MethodGrid:
     info: dict = field(default_factory=dict)
     w0: np.ndarray = None
     Bd_one: np.ndarray = None
+    crossings: list = None
+    crossings_discrete: list = None
 
     @property
     def meets_specs(self) -> np.ndarray:
@@ -330,10 +324,10 @@ class GridDesign:
         return lines
 
     def worst_case(self, method) -> dict:
-        """Worst margins over the grid (continuous loop) and where."""
+        """Worst margins over the grid (continuous loop; smallest |PM|, |GM_dB|, signed) and where."""
         m = self[method].margins
-        gm = np.minimum(m["gm_up"], -m["gm_low"])
-        i_pm, i_gm, i_ms = (np.unravel_index(np.nanargmin(v), v.shape) for v in (m["pm"], gm, -m["ms"]))
+        pm, gm = m["pm"], m["gm"]
+        i_pm, i_gm, i_ms = (np.unravel_index(np.nanargmin(v), v.shape) for v in (np.abs(pm), np.abs(gm), -m["ms"]))
         return {"pm": float(m["pm"][i_pm]), "pm_at": i_pm, "gm": float(gm[i_gm]), "gm_at": i_gm,
                 "ms": float(m["ms"][i_ms]), "ms_at": i_ms}
 
@@ -408,38 +402,65 @@ def _meas_rows(g: _GridData, measured):
     return pt.measurement(measured)                              # SI rows (m, n)
 
 
-def _analyze_batch(g: _GridData, Ak, Bk, Ck, Dk, measured, controlled, dt=None):
+def _solve_response(A, B, C, D, s):
+    """``C (sI - A)^-1 B + D`` of loops ``A`` (k, n, n), ``B`` (k, n, m), ``C`` (p, n) or
+    (k, p, n), ``D`` (k, p, m) or None, each at its own ``s`` (k,): shape (k, p, m)."""
+    n = A.shape[-1]
+    C = np.broadcast_to(C, (A.shape[0],) + np.shape(C)[-2:])
+    if n == 0:
+        out = np.zeros((A.shape[0], C.shape[-2], B.shape[-1]), complex)
+    else:
+        X = np.linalg.solve(s[:, None, None] * np.eye(n) - A, B.astype(complex))
+        out = C @ X
+    return out if D is None else out + D
+
+
+def _loop_functions(As, Bs, Cm, Ak, Bk, Ck, Dk, controlled, dt=None):
+    """Exact responses of a batch of loops: ``fun(idx, w) -> (L, T_r)`` at one frequency per
+    entry of ``idx``; the loop ``L = -K_y P`` broken at the valve and the reference-to-controlled
+    closed loop. With ``dt`` the plant is ZOH-sampled (``(As, Bs)`` are then its ``(Phi, Gamma)``)
+    and everything is evaluated at ``z = e^{jw dt}``, the sampled loop as python-control sees
+    ``-K_y(z) G_y(z)``."""
+    def fun(idx, w):
+        s = np.exp(1j * w * dt) if dt else 1j * w
+        P = _solve_response(As[idx], Bs[idx], Cm, None, s)[..., 0]            # (k, m)
+        K = _solve_response(Ak[idx], Bk[idx], Ck[idx], Dk[idx], s)[:, 0, :]   # (k, 1 + m)
+        L = -np.sum(K[:, 1:] * P, axis=-1)
+        return L, P[:, controlled] * K[:, 0] / (1.0 + L)
+    return fun
+
+
+def _analyze_batch(g: _GridData, Ak, Bk, Ck, Dk, measured, controlled, dt=None, crossings=False):
     """Margins, bandwidth and exact closed-loop stability of a batch of loops.
 
-    Continuous controllers, or sampled ones (``dt``) evaluated at ``e^{jw dt}``
-    with the hold; the closed-loop poles then come from the ZOH-sampled plant.
+    Continuous controllers, or sampled ones (``dt``) on the ZOH-sampled plant at
+    ``z = e^{jw dt}``, ``0 < w < pi / dt``. Margins by python-control's convention
+    (:mod:`servo_design.margins`): ``pm`` the signed phase margin of the gain crossover with the
+    smallest |PM| and ``wc`` that crossover, ``gm`` the signed gain margin with the smallest
+    |GM_dB| and ``wpc`` its phase crossover, every crossing refined on the exact response.
+    With ``crossings`` also returns the crossing lists (n1, n2 nested lists of
+    :class:`margins.Crossing`).
     """
+    from .. import margins as mgn
     n1, n2, n, _ = g.A.shape
     N = n1 * n2
     T = np.diag(g.scales)
     As = (np.linalg.inv(T) @ g.A @ T).reshape(N, n, n)
     Bs = (g.B / g.scales[:, None]).reshape(N, n, 1)
     Cm = _meas_rows(g, measured) @ T                              # (m, n): SI outputs from scaled states
-    lam, V, VB = _modal(As, Bs)
+    lam = np.linalg.eigvals(As)
     omega = _omega_grid(lam, dt)
-    s = 1j * omega
-    X = _modal_response(lam, V, VB, s)                            # (N, n_w, n)
-    P = np.einsum("mi,pwi->pwm", Cm, X)                           # (N, n_w, m)
     Ak, Bk, Ck, Dk = (M.reshape((N,) + M.shape[2:]) for M in (Ak, Bk, Ck, Dk))
-    zs = np.exp(s * dt) if dt else s
-    K = _ss_batch_response(Ak, Bk, Ck, Dk, zs)                    # (N, n_w, 1 + m)
-    hold = an.zoh_response(omega, dt) if dt else 1.0
-    L = -np.sum(K[..., 1:] * P, axis=-1) * hold
-    Tr = P[..., controlled] * K[..., 0] * hold / (1.0 + L)
+    Ap, Bp = _pid.zoh_modal(As, Bs, dt) if dt else (As, Bs)
+    fun = _loop_functions(Ap, Bp, Cm, Ak, Bk, Ck, Dk, controlled, dt)
+    rows = np.repeat(np.arange(N), omega.shape[-1])
+    L, Tr = (v.reshape(N, -1) for v in fun(rows, omega.reshape(-1)))
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        m = an.margins_batch(omega, L)
+        m, cr = mgn.margins_batch(omega, L, lambda q, w: fun(q, w)[0])
+        b = an.margins_batch(omega, L)
         m["bw"] = an.bandwidth_batch(omega, Tr)
     # exact closed-loop poles
     nk = Ak.shape[-1]
-    if dt:
-        Ap, Bp = _pid.zoh_modal(As, Bs, dt)
-    else:
-        Ap, Bp = As, Bs
     Dky, Bky = Dk[:, :, 1:], Bk[:, :, 1:]
     top = np.concatenate([Ap + Bp @ Dky @ Cm, Bp @ Ck], axis=-1)
     bot = np.concatenate([Bky @ Cm, Ak], axis=-1)
@@ -449,11 +470,12 @@ def _analyze_batch(g: _GridData, Ak, Bk, Ck, Dk, measured, controlled, dt=None):
         stable = np.all(np.abs(ev) < 1.0 + an.MARGINAL, axis=-1)
     else:
         stable = np.all(ev.real < an.MARGINAL * np.max(np.abs(ev), axis=-1, keepdims=True), axis=-1)
-    # phase margin as in analysis.analyze_loop: distance to -180 in either direction when stable
-    pm = np.where(stable, _pm_abs(omega, L), m["pm"])
-    out = {"pm": pm, "gm": m["gm"], "gm_up": m["gm_up"], "gm_low": m["gm_low"], "ms": m["ms"], "dm": m["dm"],
-           "wc": m["wc"], "bw": m["bw"], "dmargin": m["dmargin"], "stable": stable}
-    return {k: v.reshape(n1, n2) for k, v in out.items()}
+    out = {k: m[k] for k in ("pm", "gm", "gm_up", "gm_low", "dm", "wc", "wpc", "wc_low", "bw")}
+    out.update(ms=b["ms"], dmargin=b["dmargin"], stable=stable)
+    out = {k: v.reshape(n1, n2) for k, v in out.items()}
+    if crossings:
+        return out, [[cr[i * n2 + j] for j in range(n2)] for i in range(n1)]
+    return out
 
 
 def _step_batch(g: _GridData, A, B, C, D, measured, horizon, fast=None, controlled="x_p"):
@@ -497,7 +519,7 @@ def _check_candidate(g: _GridData, mats, mats_d, meas, specs, idx, step_horizon=
                      settling_limit=None):
     """Exact check of one candidate design at the points ``idx``: (ok, okbw, full, pm, overshoot).
 
-    ``ok``: stable with PM (1 deg tolerance), GM and Ms met, continuous and sampled;
+    ``ok``: stable with |PM|, |GM_dB| and Ms met (no tolerance), continuous and sampled;
     ``okbw``: also the bandwidth (+10 %); ``full``: also, with ``step_horizon`` [s], the
     step overshoot (within STEP_OVERSHOOT_SHARE of the spec) and settling time (the spec, or
     ``settling_limit`` [s] per point without one). ``fast`` [s]: the span sampled densely.
@@ -511,13 +533,14 @@ def _check_candidate(g: _GridData, mats, mats_d, meas, specs, idx, step_horizon=
     pm = np.full(k, np.inf)
     for mm in (_analyze_batch(sub, *(pick(M_) for M_ in mats), meas, ictl),
                _analyze_batch(sub, *(pick(M_) for M_ in mats_d), meas, ictl, dt=specs.sample_time)):
-        gm = np.minimum(mm["gm_up"], -mm["gm_low"]).reshape(k)
+        gm = np.abs(mm["gm"]).reshape(k)
+        pm_k = np.abs(mm["pm"]).reshape(k)
         st = mm["stable"].reshape(k)
-        ok &= st & (mm["pm"].reshape(k) >= specs.phase_margin - 1.0) & (gm >= specs.gain_margin) \
+        ok &= st & (pm_k >= specs.phase_margin) & (gm >= specs.gain_margin) \
             & (mm["ms"].reshape(k) <= specs.sensitivity_peak)
         if specs.bandwidth is not None:
             full &= mm["bw"].reshape(k) >= 1.1 * 2 * np.pi * specs.bandwidth
-        pm = np.minimum(pm, np.where(st, mm["pm"].reshape(k), -np.inf))
+        pm = np.minimum(pm, np.where(st, pm_k, -np.inf))
     full &= ok
     okbw = full.copy()
     ov = np.full(k, np.nan)
@@ -565,39 +588,26 @@ def _sequential_pick(n_cand, evaluate, N):
     return pick
 
 
-def _pm_abs(omega, L):
-    """min |pm| over all gain crossings (batched, like margins_batch)."""
-    mag = 20 * np.log10(np.maximum(np.abs(L), 1e-300))
-    ph = np.degrees(np.unwrap(np.angle(L), axis=-1))
-    a0, a1 = mag[..., :-1], mag[..., 1:]
-    gc = (a0 > 0) != (a1 > 0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = np.clip(a0 / (a0 - a1), 0, 1)
-    p = np.mod(ph[..., :-1] + t * (ph[..., 1:] - ph[..., :-1]) + 180.0, 360.0)
-    p = np.where(p > 180, p - 360, p)
-    return np.min(np.where(gc, np.abs(p), np.inf), axis=-1)
-
-
 def _failures(m, specs, label=""):
-    """Spec failure strings per point from batched margins."""
+    """Spec failure strings per point from batched margins (:func:`specs.margin_failures`:
+    stable, |PM|, |GM_dB| and Ms; bandwidth and the lowest gain crossover), unrounded, no tolerance."""
     pre = f"{label}: " if label else ""
     out = {}
     n1, n2 = m["pm"].shape
-    gm = np.minimum(m["gm_up"], -m["gm_low"])
+    hz = lambda v: float(v) / (2 * np.pi)  # noqa: E731
     for i in range(n1):
         for j in range(n2):
-            f = []
             if not m["stable"][i, j]:
-                f.append(f"{pre}closed loop unstable")
-            else:
-                if m["pm"][i, j] < specs.phase_margin - 1.0:
-                    f.append(f"{pre}phase margin {m['pm'][i, j]:.1f} deg < {specs.phase_margin:g} deg")
-                if gm[i, j] < specs.gain_margin:
-                    f.append(f"{pre}gain margin {gm[i, j]:.2f} dB < {specs.gain_margin:g} dB")
-                if m["ms"][i, j] > specs.sensitivity_peak * (1 + 1e-9):
-                    f.append(f"{pre}sensitivity peak Ms {m['ms'][i, j]:.3f} > {specs.sensitivity_peak:g}")
-                if specs.bandwidth is not None and not (m["bw"][i, j] >= 0.9 * 2 * np.pi * specs.bandwidth):
-                    f.append(f"{pre}bandwidth {m['bw'][i, j] / 2 / np.pi:.3g} Hz < {specs.bandwidth:g} Hz")
+                out[(i, j)] = [f"{pre}closed loop unstable"]
+                continue
+            f = margin_failures(float(m["pm"][i, j]), float(m["gm"][i, j]), float(m["ms"][i, j]), specs, pre,
+                                hz(m["wc"][i, j]), hz(m["wpc"][i, j]))
+            bw = hz(m["bw"][i, j])
+            if specs.bandwidth is not None and not (bw >= specs.bandwidth):
+                f.append(f"{pre}bandwidth {shown(bw, '<', specs.bandwidth, 'Hz')}")
+            low = hz(m["wc_low"][i, j])
+            if specs.crossover is not None and not (low >= specs.crossover):
+                f.append(f"{pre}crossover (lowest gain crossover) {shown(low, '<', specs.crossover, 'Hz')}")
             if f:
                 out[(i, j)] = f
     return out
@@ -1089,8 +1099,8 @@ def design_grid(grid, specs: DesignSpecs = DesignSpecs(), methods=("pid", "lqi",
             Ad, Bd, Cd, Dd = info.pop("discrete")           # designed in discrete time (A..D: its Tustin inverse)
         else:
             Ad, Bd, Cd, Dd = _pid.discretize(A, B, C, D, specs.sample_time, disc)
-        m = _analyze_batch(g, A, B, C, D, meas, ctl)
-        md = _analyze_batch(g, Ad, Bd, Cd, Dd, meas, ctl, dt=specs.sample_time)
+        m, cr = _analyze_batch(g, A, B, C, D, meas, ctl, crossings=True)
+        md, cr_d = _analyze_batch(g, Ad, Bd, Cd, Dd, meas, ctl, dt=specs.sample_time, crossings=True)
         failed = _failures(m, specs)
         for ij, f in _failures(md, specs, label=f"sampled at {specs.sample_time:g} s").items():
             failed.setdefault(ij, []).extend(f)
@@ -1103,7 +1113,7 @@ def design_grid(grid, specs: DesignSpecs = DesignSpecs(), methods=("pid", "lqi",
                                  Ad=Ad, Bd=Bd, Cd=Cd, Dd=Dd, u_offset=u_off, margins=m, margins_discrete=md,
                                  failed=failed, info=dict(info, discretization=disc if method in ("pid", "pi", "p")
                                                           else "designed in discrete time"),
-                                 w0=w0, Bd_one=b_one)
+                                 w0=w0, Bd_one=b_one, crossings=cr, crossings_discrete=cr_d)
     return GridDesign(specs=specs, coords=tuple(np.asarray(c, float) for c in g.coords),
                       axis_names=g.axis_names, methods=out, grid=grid)
 
@@ -1214,8 +1224,9 @@ class BetweenReport:
 
     def worst(self) -> dict:
         m = self.margins
-        gm = np.minimum(m["gm_up"], -m["gm_low"])
-        return {"pm": float(np.nanmin(np.where(m["stable"], m["pm"], -np.inf))), "gm": float(np.nanmin(gm)),
+        pm = np.where(m["stable"], m["pm"], -np.inf).ravel()
+        gm = m["gm"].ravel()
+        return {"pm": float(pm[np.nanargmin(np.abs(pm))]), "gm": float(gm[np.nanargmin(np.abs(gm))]),
                 "ms": float(np.nanmax(m["ms"])), "unstable": int(np.sum(~m["stable"]))}
 
 

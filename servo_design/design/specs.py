@@ -119,37 +119,85 @@ class Design:
     info: dict = field(default_factory=dict)
 
 
-def check_specs(a: LoopAnalysis, specs: DesignSpecs, label: str = "", pm_tol: float = 0.0,
-                bandwidth_tol: float = 0.1) -> list[str]:
-    """Human-readable list of the specs the analysed loop fails (empty when all hold).
+def _decimals(limit: float, digits: int) -> int:
+    """Decimals that show ``limit`` with ``digits`` significant digits (at least 0)."""
+    if not math.isfinite(limit) or limit == 0:
+        return max(digits - 1, 0)
+    return max(digits - 1 - math.floor(math.log10(abs(limit))), 0)
+
+
+def shown(value: float, op: str, limit: float, unit: str = "", digits: int = 3) -> str:
+    """``"value op limit unit"`` with as many decimals as it takes for the two to differ.
+
+    A failed spec must never read as a pass: 0.3041 s against 0.3 s reads
+    "0.304 s > 0.300 s", 59.96 deg against 60 deg "59.96 deg < 60.00 deg".
 
     Parameters
     ----------
-    pm_tol : float
-        Accepted shortfall of the phase margin [deg] (the tuner aims at the target exactly).
-    bandwidth_tol : float
-        Accepted relative shortfall of the bandwidth / crossover [-].
+    value, limit : float
+        Achieved value and spec limit (same unit).
+    op : str
+        The comparison that failed, e.g. "<" or ">".
+    unit : str
+        Unit text appended to both numbers.
+    digits : int
+        Significant digits of the limit to start from.
+    """
+    u = f" {unit}" if unit else ""
+    if not (math.isfinite(value) and math.isfinite(limit)):
+        return f"{value:g}{u} {op} {limit:g}{u}"
+    d = _decimals(limit, digits)
+    while d < 12 and f"{value:.{d}f}" == f"{limit:.{d}f}":
+        d += 1
+    return f"{value:.{d}f}{u} {op} {limit:.{d}f}{u}"
+
+
+def margin_failures(pm: float, gm: float, ms: float, specs: DesignSpecs, pre: str = "",
+                    wc: float | None = None, wpc: float | None = None) -> list[str]:
+    """The margin part of the verdict (one rule for every loop).
+
+    For a loop whose closed loop is stable (from its eigenvalues; the caller checks that
+    first): ``|PM| >=`` the
+    phase-margin spec, ``|GM_dB| >=`` the gain-margin spec and ``Ms <=`` its spec, each on
+    the unrounded value, no tolerance. ``pm``, ``gm`` are the reported (signed) margins
+    [deg, dB] of :mod:`servo_design.margins`; ``wc``, ``wpc`` their crossings [Hz], named in
+    the text.
+    """
+    out = []
+    if not (abs(pm) >= specs.phase_margin):
+        at = f" at {wc:.4g} Hz" if wc is not None and math.isfinite(wc) else ""
+        out.append(f"{pre}phase margin |PM| {shown(abs(pm), '<', specs.phase_margin, 'deg')} "
+                   f"(PM {pm:+.2f} deg{at})")
+    if not (abs(gm) >= specs.gain_margin):
+        at = f" at {wpc:.4g} Hz" if wpc is not None and math.isfinite(wpc) else ""
+        out.append(f"{pre}gain margin |GM| {shown(abs(gm), '<', specs.gain_margin, 'dB')} (GM {gm:+.2f} dB{at})")
+    if not (ms <= specs.sensitivity_peak):
+        out.append(f"{pre}sensitivity peak Ms {shown(ms, '>', specs.sensitivity_peak)}")
+    return out
+
+
+def check_specs(a: LoopAnalysis, specs: DesignSpecs, label: str = "") -> list[str]:
+    """Human-readable list of the specs the analysed loop fails (empty when all hold).
+
+    The strict rule of :func:`margin_failures` on the margins (python-control's convention,
+    :mod:`servo_design.margins`); bandwidth and crossover (the lowest gain crossover) at least
+    their specs, overshoot and settling time at most theirs, on unrounded values.
     """
     pre = f"{label}: " if label else ""
-    out = []
     if not a.stable:
-        out.append(f"{pre}closed loop unstable (largest pole real part "
-                   f"{np.max(np.real(a.closed_loop_poles)):.3g})" if a.sample_time is None else
-                   f"{pre}closed loop unstable (largest |z| {np.max(np.abs(a.closed_loop_poles)):.4g})")
-        return out
-    if a.phase_margin_deg < specs.phase_margin - pm_tol:
-        out.append(f"{pre}phase margin {a.phase_margin_deg:.1f} deg < {specs.phase_margin:g} deg")
-    if abs(a.gain_margin_db) < specs.gain_margin:
-        out.append(f"{pre}gain margin {a.gain_margin_db:.2f} dB < {specs.gain_margin:g} dB")
-    if a.ms > specs.sensitivity_peak * (1 + 1e-9):
-        out.append(f"{pre}sensitivity peak Ms {a.ms:.3f} > {specs.sensitivity_peak:g}")
-    if specs.bandwidth is not None and not (a.bandwidth_hz >= specs.bandwidth * (1 - bandwidth_tol)):
-        out.append(f"{pre}bandwidth {a.bandwidth_hz:.3g} Hz < {specs.bandwidth:g} Hz")
-    if specs.crossover is not None and not (a.crossover_hz >= specs.crossover * (1 - bandwidth_tol)):
-        out.append(f"{pre}crossover {a.crossover_hz:.3g} Hz < {specs.crossover:g} Hz")
+        return [f"{pre}closed loop unstable (largest pole real part "
+                f"{np.max(np.real(a.closed_loop_poles)):.3g})" if a.sample_time is None else
+                f"{pre}closed loop unstable (largest |z| {np.max(np.abs(a.closed_loop_poles)):.4g})"]
+    out = margin_failures(a.phase_margin_deg, a.gain_margin_db, a.ms, specs, pre, a.crossover_hz,
+                          a.phase_crossover_hz)
+    if specs.bandwidth is not None and not (a.bandwidth_hz >= specs.bandwidth):
+        out.append(f"{pre}bandwidth {shown(a.bandwidth_hz, '<', specs.bandwidth, 'Hz')}")
+    low = a.gain_crossings[0][0] if a.gain_crossings else math.nan
+    if specs.crossover is not None and not (low >= specs.crossover):
+        out.append(f"{pre}crossover (lowest gain crossover) {shown(low, '<', specs.crossover, 'Hz')}")
     if a.step is not None:
-        if a.step.overshoot_pct > 100 * specs.overshoot + 1e-9:
-            out.append(f"{pre}overshoot {a.step.overshoot_pct:.1f} % > {100 * specs.overshoot:g} %")
+        if not (a.step.overshoot_pct <= 100 * specs.overshoot):
+            out.append(f"{pre}overshoot {shown(a.step.overshoot_pct, '>', 100 * specs.overshoot, '%')}")
         if specs.settling_time is not None and not (a.step.settling_time_s <= specs.settling_time):
-            out.append(f"{pre}settling time {a.step.settling_time_s:.3g} s > {specs.settling_time:g} s")
+            out.append(f"{pre}settling time {shown(a.step.settling_time_s, '>', specs.settling_time, 's')}")
     return out
