@@ -171,8 +171,3 @@ def margins_batch(omega, L, Lfun: Callable) -> tuple[dict[str, np.ndarray], list
     keys = ("pm", "wc", "gm", "wpc", "gm_up", "gm_low", "dm", "wc_low", "n_gc", "n_pc")
     return {k: np.array([r[k] for r in rows], float) for k in keys}, cr
 
-
-def explain_negative_pm() -> str:
-    """The one-line reading of a negative phase margin on a stable loop (report text)."""
-    return ("A negative phase margin on a stable loop is a gain crossover on the lead side of -1: "
-            "the loop is robust to delay there, but not to phase lead.")

@@ -81,12 +81,13 @@ def evaluate_fixed_design(cfg, nominal: NominalDesign) -> dict[str, Any]:
     all_met = True
     for m in nominal.methods:
         pms, gms, stable = _grid_margins(an, lin, nominal.local[m], _SS, _plant_for)
-        pm, gm = float(np.min(pms)), float(np.min(gms))
+        # signed margins (python-control's convention): the worst is the smallest magnitude
+        pm, gm = min(pms, key=abs), min(gms, key=abs)
         row[f"{m}.phase_margin.worst"] = pm
         row[f"{m}.gain_margin.worst"] = gm
         row[f"{m}.stable"] = stable
-        row[f"{m}.phase_margin.met"] = bool(stable and pm >= s.phase_margin)
-        row[f"{m}.gain_margin.met"] = bool(stable and gm >= s.gain_margin)
+        row[f"{m}.phase_margin.met"] = bool(stable and abs(pm) >= s.phase_margin)
+        row[f"{m}.gain_margin.met"] = bool(stable and abs(gm) >= s.gain_margin)
         row.update(_nonlinear(cfg, plant, nominal, m))
         all_met &= all(v for k, v in row.items() if k.startswith(f"{m}.") and k.endswith(".met"))
     row["all_specs_met"] = bool(all_met)
@@ -97,11 +98,11 @@ def _grid_margins(an, lin, local, _SS, _plant_for):
     """Worst-case margins of fixed local controllers on the plants of ``lin``.
 
     All loops are evaluated on one frequency grid (dense at every lightly
-    damped pole pair) and searched in one batch (``analysis.margins_batch``):
-    a few ms per grid point instead of a refined crossing search each. The
-    grid resolves margins to about 1 deg / 0.3 dB; stability comes from the
-    closed-loop eigenvalues.
+    damped pole pair), every crossing found there and refined on the exact
+    response in one batch (:func:`margins.margins_batch`); per point the signed
+    PM and GM of smallest magnitude. Stability comes from the closed-loop eigenvalues.
     """
+    from . import margins as mgn
     loops, poles, stable = [], [], True
     for ij, d in local.items():
         k = _SS(d["A"], d["B"], d["C"], d["D"])
@@ -113,9 +114,16 @@ def _grid_margins(an, lin, local, _SS, _plant_for):
         stable &= bool(np.all(ev.real < an.MARGINAL * max(1.0, float(np.max(np.abs(ev))))))
     omega = an.frequency_grid(np.concatenate(poles))
     L = np.array([an.loop_response(P, k, omega, n_ref=n) for P, k, n in loops])
-    b = an.margins_batch(omega, L)
-    pm = np.where(np.isfinite(b["pm_abs"]), b["pm_abs"], b["pm"]) if "pm_abs" in b else b["pm"]
-    return [float(x) for x in pm], [float(x) for x in b["gm"]], stable
+
+    def Lfun(q, w):
+        out = np.empty(q.size, complex)
+        for k_ in np.unique(q):
+            at = q == k_
+            P, k, n = loops[k_]
+            out[at] = an.loop_response(P, k, w[at], n_ref=n)
+        return out
+    b, _ = mgn.margins_batch(omega, L, Lfun)
+    return [float(x) for x in b["pm"]], [float(x) for x in b["gm"]], stable
 
 
 def _nonlinear(cfg, plant, nominal, m) -> dict[str, Any]:

@@ -176,3 +176,26 @@ def test_phase_margin_wrap_is_python_controls():
     want = np.remainder(np.angle(L, deg=True), 360.0) - 180.0
     assert np.allclose(mgn.phase_margin_deg(L), want)
     assert np.all((mgn.phase_margin_deg(L) >= -180) & (mgn.phase_margin_deg(L) < 180))
+
+
+def test_failed_spec_text_never_rounds_to_a_pass():
+    from servo_design.design.specs import shown
+    assert shown(0.3041, ">", 0.3, "s") == "0.304 s > 0.300 s"
+    assert shown(0.30001, ">", 0.3, "s") == "0.30001 s > 0.30000 s"
+    assert shown(59.96, "<", 60.0, "deg") == "59.96 deg < 60.00 deg"
+    assert shown(5.2, ">", 5.0, "%") == "5.20 % > 5.00 %"
+    for v, lim in ((0.3000004, 0.3), (59.999999, 60.0), (2.0000001, 2.0)):
+        a, _, b = shown(v, ">", lim).partition(" > ")
+        assert a != b and float(a) != float(b)
+
+
+def test_verdict_is_strict_on_signed_margins():
+    from servo_design.design.specs import margin_failures
+    s = DesignSpecs(phase_margin=60.0, gain_margin=6.0, sensitivity_peak=2.0)
+    assert margin_failures(-60.0, -6.0, 2.0, s) == []               # |PM|, |GM| on the boundary: met
+    assert margin_failures(75.7, 12.0, 1.5, s) == []
+    f = margin_failures(-59.999, 12.0, 1.5, s)
+    assert len(f) == 1 and "59.999 deg < 60.000 deg" in f[0] and "PM -60.00" not in f[0]
+    assert len(margin_failures(61.0, 5.9999, 1.5, s)) == 1
+    assert len(margin_failures(61.0, 7.0, 2.0 + 1e-12, s)) == 1       # no hidden (1 + 1e-9) on Ms
+    assert len(margin_failures(float("nan"), 7.0, 1.5, s)) == 1

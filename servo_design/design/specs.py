@@ -152,6 +152,14 @@ def shown(value: float, op: str, limit: float, unit: str = "", digits: int = 3) 
     return f"{value:.{d}f}{u} {op} {limit:.{d}f}{u}"
 
 
+def _signed_margin(value: float, limit: float, unit: str, name: str, f_hz: float | None) -> str:
+    """``"|v| < limit unit (name +-|v| unit at f Hz)"``, the signed value with the same digits."""
+    text = shown(abs(value), "<", limit, unit)
+    sign = "-" if value < 0 else "+"
+    at = f" at {f_hz:.4g} Hz" if f_hz is not None and math.isfinite(f_hz) else ""
+    return f"{text} ({name} {sign}{text.split(' ')[0]} {unit}{at})"
+
+
 def margin_failures(pm: float, gm: float, ms: float, specs: DesignSpecs, pre: str = "",
                     wc: float | None = None, wpc: float | None = None) -> list[str]:
     """The margin part of the verdict (one rule for every loop).
@@ -165,12 +173,9 @@ def margin_failures(pm: float, gm: float, ms: float, specs: DesignSpecs, pre: st
     """
     out = []
     if not (abs(pm) >= specs.phase_margin):
-        at = f" at {wc:.4g} Hz" if wc is not None and math.isfinite(wc) else ""
-        out.append(f"{pre}phase margin |PM| {shown(abs(pm), '<', specs.phase_margin, 'deg')} "
-                   f"(PM {pm:+.2f} deg{at})")
+        out.append(f"{pre}phase margin |PM| {_signed_margin(pm, specs.phase_margin, 'deg', 'PM', wc)}")
     if not (abs(gm) >= specs.gain_margin):
-        at = f" at {wpc:.4g} Hz" if wpc is not None and math.isfinite(wpc) else ""
-        out.append(f"{pre}gain margin |GM| {shown(abs(gm), '<', specs.gain_margin, 'dB')} (GM {gm:+.2f} dB{at})")
+        out.append(f"{pre}gain margin |GM| {_signed_margin(gm, specs.gain_margin, 'dB', 'GM', wpc)}")
     if not (ms <= specs.sensitivity_peak):
         out.append(f"{pre}sensitivity peak Ms {shown(ms, '>', specs.sensitivity_peak)}")
     return out
