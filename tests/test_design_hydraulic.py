@@ -119,7 +119,7 @@ def test_lqi_with_pressures_sampled_loop_stable_and_margins_met(setup):
     md = mg.margins_discrete
     assert np.all(md["stable"])
     gm = np.minimum(md["gm_up"], -md["gm_low"])
-    assert np.all(md["pm"] >= specs.phase_margin - 1) and np.all(gm >= specs.gain_margin)
+    assert np.all(np.abs(md["pm"]) >= specs.phase_margin) and np.all(gm >= specs.gain_margin)
     # independent closed-loop eigenvalues of the sampled loop (ZOH plant, scipy expm)
     from scipy.linalg import expm
     sc = np.asarray(lin.scaling.x, float)

@@ -106,7 +106,7 @@ def _assert_close_conservative(mg, _, i, j, pm, gm):
     crossings) against the dense sweep: never optimistic by more than rounding, and
     pessimistic by at most 3 deg / 1 dB (what it reads between its grid frequencies
     next to the hydraulic resonance; position loops show the same)."""
-    pm_g = mg.margins["pm"][i, j]
+    pm_g = abs(mg.margins["pm"][i, j])                 # signed (python-control's convention)
     gm_g = min(mg.margins["gm_up"][i, j], -mg.margins["gm_low"][i, j])
     assert -0.05 <= pm - pm_g <= 3.0, (mg.method, i, j, pm_g, pm)
     assert -0.05 <= gm - gm_g <= 1.0, (mg.method, i, j, gm_g, gm)
@@ -167,10 +167,11 @@ def test_velocity_grid_meets_specs_with_pressure_transducers(vel_design):
         assert mg.inputs[1] == "v_p" and "x_p" not in mg.inputs
         for m in (mg.margins, mg.margins_discrete):
             assert np.all(m["stable"])
-            assert np.all(m["pm"] >= 59.0)
-            assert np.all(np.minimum(m["gm_up"], -m["gm_low"]) >= 6.0)
+            # the strict rule: |PM|, |GM_dB| and the bandwidth on their specs, no tolerance
+            assert np.all(np.abs(m["pm"]) >= vel_design.specs.phase_margin)
+            assert np.all(np.abs(m["gm"]) >= 6.0)
             assert np.all(m["ms"] <= 2.0)
-            assert np.all(m["bw"] >= 0.9 * 2 * np.pi * 3.0)
+            assert np.all(m["bw"] >= 2 * np.pi * 3.0)
     # the PI of the velocity loop is the integrating amplifier: the integral dominates at crossover
     g = vel_design["pid"].gains
     wc = vel_design["pid"].info["design_crossover"]
@@ -216,7 +217,7 @@ def test_velocity_loop_without_pressures_is_limited_by_the_resonance(vel_grid):
     gd = design_grid(vel_grid, specs, methods=("pi",))
     mg = gd["pi"]
     # margins kept, bandwidth reported: K_v < 2 zeta_h omega_h (about 0.5 Hz here)
-    assert np.all(mg.margins["stable"]) and np.all(mg.margins["pm"] >= 59.0)
+    assert np.all(mg.margins["stable"]) and np.all(np.abs(mg.margins["pm"]) >= specs.phase_margin)
     assert np.all(np.minimum(mg.margins["gm_up"], -mg.margins["gm_low"]) >= 6.0)
     assert all(any("bandwidth" in f for f in fs) for fs in mg.failed.values()) and len(mg.failed) == 6
     wh, zh = vel_grid.metrics["omega_h"], vel_grid.metrics["zeta_h"]

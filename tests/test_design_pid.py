@@ -91,7 +91,7 @@ def test_unmeetable_spec_reported_not_raised(stroke_models):
     # a 40 Hz closed-loop bandwidth is beyond a loop limited by a ~30 Hz, 1 %-damped resonance
     d = design_pid(stroke_models[1], DesignSpecs(bandwidth=40.0), kind="pi")
     assert not d.meets_specs
-    assert any(f.startswith("bandwidth") and "< 40 Hz" in f for f in d.failed_specs)
+    assert any(f.startswith("bandwidth") and "< 40.0 Hz" in f for f in d.failed_specs)
     # a crossover forced above the resonance: the tuner says which margins fail and by how much
     d = design_pid(stroke_models[1], DesignSpecs(crossover=60.0), kind="pid")
     assert not d.meets_specs

@@ -206,14 +206,15 @@ def test_motor_speed_loop_meets_its_specs_on_the_linear_model(motor):
         for j in range(n2):
             for m in (mg.margins, mg.margins_discrete):
                 assert m["stable"][i, j]
-                assert m["pm"][i, j] >= specs.phase_margin
+                assert abs(m["pm"][i, j]) >= specs.phase_margin
                 assert min(m["gm_up"][i, j], -m["gm_low"][i, j]) >= specs.gain_margin
                 assert m["bw"][i, j] >= 2 * np.pi * specs.bandwidth
             # independent: continuous loop (the design's margins) and exact ZOH-sampled loop
             for sampled, m in ((False, mg.margins), (True, mg.margins_discrete)):
                 w_hi = np.pi / specs.sample_time * 0.999 if sampled else 2e4
                 pm, gm, bw = _sweep(motor, i, j, sampled).margins(0.1, w_hi)
-                assert pm == pytest.approx(m["pm"][i, j], abs=1.0), (sampled, pm, m["pm"][i, j])
+                # the design's margins are refined on the exact response: they agree closely
+                assert pm == pytest.approx(abs(m["pm"][i, j]), abs=0.05), (sampled, pm, m["pm"][i, j])
                 assert pm >= specs.phase_margin and gm >= specs.gain_margin, (sampled, pm, gm)
                 assert bw >= 2 * np.pi * specs.bandwidth, (sampled, bw)
 
@@ -448,7 +449,7 @@ def test_motor_position_servo_on_the_shaft_angle(motor_position):
     slow at light load (Ki/Kp ~ 0.6 rad/s): the last percent creeps in over seconds, hence 3 s."""
     m, sp = motor_position.gd.methods["pid"], motor_position.specs
     assert np.all(np.asarray(m.margins["stable"]) == 1)
-    assert np.min(m.margins["pm"]) >= sp.phase_margin - 0.5 and np.min(m.margins["gm_up"]) >= sp.gain_margin - 0.1
+    assert np.min(np.abs(m.margins["pm"])) >= sp.phase_margin and np.min(np.abs(m.margins["gm"])) >= sp.gain_margin
     plant, ctrl = motor_position.plant, motor_position.ctrl
     x0 = float(motor_position.lin.positions[0])
     res = simulate(plant, ctrl, make_scenario("step", size=0.5, direction="extend", start=x0, duration=3.0))

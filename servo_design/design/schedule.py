@@ -682,10 +682,18 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
                                              delay=0.5 * dt)
                 if pressure_feedback == "auto" else np.full(N, float(pressure_feedback)))
         P_pl = np.einsum("i,pwi->pw", c_pl[0], _modal_response(lam0, V0, VB0, 1j * omega))
-        L_c = k_pl[:, None] * (1j * omega) / (1j * omega + w_hp[:, None]) * P_pl
-        L_extra = k_pl[:, None] * s_d / (s_d + w_hp[:, None]) * P_pl * hold
-        P_c = P_c / (1.0 + L_c)                      # outer plants: pressure loop closed
-        P = P / (1.0 + L_extra)
+    P_c0, P0 = P_c, P
+    k_cur = k_pl
+
+    def close_pressure_loop(k):
+        """Outer plants with the pressure loop of gains ``k`` closed, and the loops themselves."""
+        nonlocal P, P_c, L_c, L_extra, k_cur
+        k_cur = k
+        L_c = k[:, None] * (1j * omega) / (1j * omega + w_hp[:, None]) * P_pl
+        L_extra = k[:, None] * s_d / (s_d + w_hp[:, None]) * P_pl * hold
+        P_c, P = P_c0 / (1.0 + L_c), P0 / (1.0 + L_extra)
+    if psig:
+        close_pressure_loop(k_pl)
     meas = (specs.controlled,) + psig
     cw = float(derivative_weight)
     nz_kind = {"p": 0, "pi": 1, "pid": 2}[kind]
@@ -693,10 +701,7 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
     # aim 1 deg above the target: the analysis grid is denser than the tuner's
     tspecs = dataclasses.replace(specs, phase_margin=min(specs.phase_margin + 1.0, 90.0))
 
-    def candidate(beta):
-        r = _pid.tune_bisect(omega, P, tspecs, kind, plant_poles=lam0, L_extra=L_extra,
-                             w_filter_max=0.3 * np.pi / specs.sample_time, beta=beta,
-                             s_ctrl=np.broadcast_to(s_d, P.shape), cont=(P_c, L_c), clamp=specs.loop != "position")
+    def loop_mats(r):
         gains = {k: np.asarray(r[k], float) for k in ("Kp", "Ki", "Kd", "Tf")}
         mats = [_pad_pid(_pid.pid_matrices(*(gains[k][q] for k in ("Kp", "Ki", "Kd", "Tf")), kind, b=0.0, c=cw),
                          nz_kind) for q in range(N)]
@@ -711,9 +716,41 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
             B2 = np.zeros((N, nz0 + 1, B.shape[-1] + row.size))
             B2[:, :nz0, :B.shape[-1]] = B
             B2[:, nz0, B.shape[-1]:] = w_hp[:, None] * row[None, :]
-            C2 = np.concatenate([C, k_pl[:, None, None]], axis=-1)
-            D = np.concatenate([D, -k_pl[:, None, None] * row[None, None, :]], axis=-1)
+            C2 = np.concatenate([C, k_cur[:, None, None]], axis=-1)
+            D = np.concatenate([D, -k_cur[:, None, None] * row[None, None, :]], axis=-1)
             A, B, C = A2, B2, C2
+        return gains, (A, B, C, D)
+
+    def tune(beta, target, idx):
+        sub = lambda M_: None if M_ is None else np.broadcast_to(M_, P.shape)[idx]  # noqa: E731
+        ts = dataclasses.replace(specs, phase_margin=min(target, 90.0))
+        return _pid.tune_bisect(omega[idx], P[idx], ts, kind, plant_poles=lam0[idx], L_extra=sub(L_extra),
+                                w_filter_max=0.3 * np.pi / specs.sample_time, beta=beta, s_ctrl=sub(s_d),
+                                cont=(P_c[idx], sub(L_c)), clamp=specs.loop != "position")
+
+    def candidate(beta, full=True):
+        everywhere = np.arange(N)
+        r = tune(beta, tspecs.phase_margin, everywhere)
+        gains, (A, B, C, D) = loop_mats(r)
+        # the tuner screens on its grid; the exact (refined) margins decide. Where they fall
+        # short of the spec plus DESIGN_MARGIN_DEG, aim higher by the shortfall and retune
+        target = np.full(N, tspecs.phase_margin)
+        for _ in range(RETUNE_ROUNDS):
+            short = _pid_margin_shortfall(g, (A, B, C, D), meas, specs, kind)
+            if not np.any(short > 0) or np.all(target[short > 0] >= 90.0):
+                break
+            idx = np.nonzero(short > 0)[0]
+            target[idx] += short[idx]
+            for t_ in np.unique(target[idx]):
+                at = idx[target[idx] == t_]
+                r2 = tune(beta, t_, at)
+                for k_, v_ in r2.items():
+                    if k_ in r and np.ndim(r[k_]):
+                        r[k_] = np.asarray(r[k_]).copy()
+                        r[k_][at] = v_
+            gains, (A, B, C, D) = loop_mats(r)
+        if not full:
+            return _pid_margin_shortfall(g, (A, B, C, D), meas, specs, kind)
         Kp = gains["Kp"]
         wc = np.asarray(r["wc"], float)
         if setpoint_weight == "auto":
@@ -752,6 +789,21 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
     # integral corner caps tried in this order: none (the target phase margin exactly), then
     # wc/3 ... wc/50; per point the first meeting margins, bandwidth and the step specs
     # (the strongest integral action that does), checked exactly, continuous and sampled
+    if psig and pressure_feedback == "auto":
+        # the pressure-feedback gain is admitted on the tuner's grid, which can step over a
+        # narrow line resonance where it lifts |L| above 1; where the exact margins of the tuned
+        # loop fall short, back the gain off (per point the least shortfall wins)
+        best_k, best = k_pl.copy(), candidate(None, full=False)
+        for r_ in range(1, PF_BACKOFF_ROUNDS + 1):
+            if not np.any(best > 0):
+                break
+            k_try = np.where(best > 0, k_pl * PF_BACKOFF ** r_, best_k)
+            close_pressure_loop(k_try)
+            short = candidate(None, full=False)
+            better = short < best
+            best_k, best = np.where(better, k_try, best_k), np.where(better, short, best)
+        k_pl = best_k
+        close_pressure_loop(k_pl)
     betas = (None,) + (INTEGRAL_CAPS if kind != "p" else ())
     cands = {}
 
@@ -785,6 +837,36 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
         gains["K_pL"] = k_pl.reshape(n1, n2)
         gains["w_hp"] = w_hp.reshape(n1, n2)
     return meas, gains, (A, B, C, D), g.u0.copy(), {"design_crossover": wc.reshape(n1, n2)}
+
+
+#: Design margin [deg] the PID tuner keeps above the phase-margin spec on the exact
+#: (refined) margins; the verdict itself is strict (no tolerance).
+DESIGN_MARGIN_DEG = 0.5
+#: Rounds of retuning where the exact margins fall short of the spec plus that margin.
+RETUNE_ROUNDS = 3
+#: Pressure-feedback back-off where the tuned loop's exact margins stay short: factor per
+#: round and number of rounds.
+PF_BACKOFF, PF_BACKOFF_ROUNDS = 0.75, 3
+#: Shortfall [deg] counted for an unstable tuned loop (retuned that much higher).
+UNSTABLE_SHORTFALL_DEG = 10.0
+
+
+def _pid_margin_shortfall(g: _GridData, mats, meas, specs, kind) -> np.ndarray:
+    """Per point, how far [deg] the exact |PM| (continuous and Tustin-sampled) falls short of
+    ``specs.phase_margin + DESIGN_MARGIN_DEG`` (0 where met); 2 deg more where |GM_dB| or Ms
+    fails (a lower crossover helps both); UNSTABLE_SHORTFALL_DEG for an unstable closed loop."""
+    n1, n2 = g.A.shape[:2]
+    shp = lambda M_: M_.reshape((n1, n2) + M_.shape[1:])  # noqa: E731
+    A, B, C, D = (shp(M_) for M_ in mats)
+    need = np.zeros((n1, n2))
+    for mm in (_analyze_batch(g, A, B, C, D, meas, 0),
+               _analyze_batch(g, *_pid.discretize(A, B, C, D, specs.sample_time, "tustin"), meas, 0,
+                              dt=specs.sample_time)):
+        pm_short = specs.phase_margin + DESIGN_MARGIN_DEG - np.abs(mm["pm"])
+        other = (np.abs(mm["gm"]) < specs.gain_margin) | (mm["ms"] > specs.sensitivity_peak)
+        need = np.maximum(need, np.where(mm["stable"], np.maximum(pm_short, 0.0) + 2.0 * other,
+                                         UNSTABLE_SHORTFALL_DEG))
+    return need.reshape(-1)
 
 
 def _pad_pid(M, nz):
