@@ -1095,7 +1095,7 @@ LQ_R_SCALES = (1.0, 4.0, 16.0, 64.0, 256.0, 1024.0)
 LQ_INTEGRAL_SCALES = (1.0, 0.1, 0.01)
 #: (Prototype bandwidth multiplier of the spec, damping given to the hydraulic mode) pairs
 #: tried by the grid pole placement.
-SF_CANDIDATES = tuple((bm, zd) for zd in (0.3, 0.5, 0.7) for bm in (0.8, 1.2, 1.6, 2.2))
+SF_CANDIDATES = tuple((bm, zd) for zd in (0.3, 0.5, 0.7, 0.2) for bm in (0.8, 1.2, 1.6, 2.2))
 
 
 def design_grid(grid, specs: DesignSpecs = DesignSpecs(), methods=("pid", "lqi", "state_feedback"),
