@@ -17,7 +17,7 @@ Differences from ``control.stability_margins``: a phase crossover at ``w = 0`` (
 integrator makes python-control report one, #784) is never counted, and the search
 covers the given frequency grid only (for a sampled loop ``0 < w < pi / dt``, as
 python-control). Crossings are found on a grid (sign changes of ``|L| - 1`` and of
-``Im L``) and refined by bisection on the exact response, batched over many loops.
+``Im L``) and refined on the exact response (regula falsi), batched over many loops.
 """
 from __future__ import annotations
 
@@ -26,8 +26,8 @@ from typing import Callable
 
 import numpy as np
 
-#: Bisection steps on log w: a grid step of 1.2x shrinks to about 1e-10 relative.
-REFINE_STEPS = 32
+#: Most refinement steps per crossing (Illinois on log w; typically under ten).
+REFINE_STEPS = 40
 
 
 def phase_margin_deg(L) -> np.ndarray:
@@ -65,17 +65,25 @@ class Crossing:
 
 
 def _bisect(fun: Callable, idx: np.ndarray, w0: np.ndarray, w1: np.ndarray, steps: int = REFINE_STEPS):
-    """Roots of the real functions ``fun(idx, w)`` bracketed by ``[w0, w1]``, bisected on log w."""
+    """Roots of the real functions ``fun(idx, w)`` bracketed by ``[w0, w1]``, on log w.
+
+    Illinois (modified regula falsi): it keeps a bracket like bisection and converges
+    superlinearly; stops when every bracket is below 1e-12 in log w, or after ``steps``.
+    """
     a, b = np.log(w0), np.log(w1)
-    fa = fun(idx, w0)
+    fa, fb = fun(idx, w0), fun(idx, w1)
     for _ in range(steps):
-        m = 0.5 * (a + b)
-        fm = fun(idx, np.exp(m))
-        left = np.sign(fm) == np.sign(fa)
-        a = np.where(left, m, a)
-        fa = np.where(left, fm, fa)
-        b = np.where(left, b, m)
-    return np.exp(0.5 * (a + b))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            c = (a * fb - b * fa) / (fb - fa)
+        bad = ~np.isfinite(c) | (c <= np.minimum(a, b)) | (c >= np.maximum(a, b))
+        c = np.where(bad, 0.5 * (a + b), c)
+        fc = fun(idx, np.exp(c))
+        flip = np.sign(fc) != np.sign(fb)
+        a, fa = np.where(flip, b, a), np.where(flip, fb, 0.5 * fa)
+        b, fb = c, fc
+        if np.all((np.abs(b - a) < 1e-12) | (fb == 0)):
+            break
+    return np.exp(b)
 
 
 def _segments(mask):

@@ -430,6 +430,22 @@ def _loop_functions(As, Bs, Cm, Ak, Bk, Ck, Dk, controlled, dt=None):
     return fun
 
 
+def _grid_loop_response(As, Bs, Cm, Ak, Bk, Ck, Dk, controlled, omega, dt=None):
+    """``(L, T_r)`` of :func:`_loop_functions` on per-point grids ``omega`` (N, n_w), by modal
+    decomposition (plant and controller), the fast path for the search grid."""
+    z = np.exp(1j * omega * dt) if dt else 1j * omega
+    lam, V, VB = _modal(As, Bs)
+    P = np.einsum("mi,pwi->pwm", Cm, _modal_response(lam, V, VB, z))          # (N, n_w, m)
+    K = np.broadcast_to(Dk[:, None, 0, :], z.shape + (Dk.shape[-1],)).astype(complex)
+    if Ak.shape[-1]:
+        mu, W = np.linalg.eig(Ak)
+        WB = np.linalg.solve(W, Bk.astype(complex))
+        CW = np.einsum("pk,pkj->pj", Ck[:, 0, :].astype(complex), W)
+        K = K + np.einsum("pk,pkj,pwk->pwj", CW, WB, 1.0 / (z[..., None] - mu[:, None, :]))
+    L = -np.sum(K[..., 1:] * P, axis=-1)
+    return L, P[..., controlled] * K[..., 0] / (1.0 + L)
+
+
 def _analyze_batch(g: _GridData, Ak, Bk, Ck, Dk, measured, controlled, dt=None, crossings=False):
     """Margins, bandwidth and exact closed-loop stability of a batch of loops.
 
@@ -453,8 +469,7 @@ def _analyze_batch(g: _GridData, Ak, Bk, Ck, Dk, measured, controlled, dt=None, 
     Ak, Bk, Ck, Dk = (M.reshape((N,) + M.shape[2:]) for M in (Ak, Bk, Ck, Dk))
     Ap, Bp = _pid.zoh_modal(As, Bs, dt) if dt else (As, Bs)
     fun = _loop_functions(Ap, Bp, Cm, Ak, Bk, Ck, Dk, controlled, dt)
-    rows = np.repeat(np.arange(N), omega.shape[-1])
-    L, Tr = (v.reshape(N, -1) for v in fun(rows, omega.reshape(-1)))
+    L, Tr = _grid_loop_response(Ap, Bp, Cm, Ak, Bk, Ck, Dk, controlled, omega, dt)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         m, cr = mgn.margins_batch(omega, L, lambda q, w: fun(q, w)[0])
         b = an.margins_batch(omega, L)
@@ -1094,8 +1109,9 @@ LQ_R_SCALES = (1.0, 4.0, 16.0, 64.0, 256.0, 1024.0)
 #: Integral-weight multipliers tried by the grid LQI design.
 LQ_INTEGRAL_SCALES = (1.0, 0.1, 0.01)
 #: (Prototype bandwidth multiplier of the spec, damping given to the hydraulic mode) pairs
-#: tried by the grid pole placement.
-SF_CANDIDATES = tuple((bm, zd) for zd in (0.3, 0.5, 0.7, 0.2) for bm in (0.8, 1.2, 1.6, 2.2))
+#: tried by the grid pole placement, in order; the last two (damping 0.2: more phase margin
+#: at the crossover) for points where no other pair meets everything.
+SF_CANDIDATES = tuple((bm, zd) for zd in (0.3, 0.5, 0.7) for bm in (0.8, 1.2, 1.6, 2.2)) + ((1.2, 0.2), (1.6, 0.2))
 
 
 def design_grid(grid, specs: DesignSpecs = DesignSpecs(), methods=("pid", "lqi", "state_feedback"),
