@@ -72,7 +72,9 @@ def _python_control_margins(L, sampled, dt):
 
 def _closed_loop_stable(L_full, sampled):
     poles = ct.poles(ct.feedback(L_full, 1))
-    return bool(np.all(np.abs(poles) < 1 + 1e-9)) if sampled else bool(np.all(poles.real < 1e-9 * np.max(np.abs(poles))))
+    if sampled:
+        return bool(np.all(np.abs(poles) < 1 + 1e-9))
+    return bool(np.all(poles.real < 1e-9 * np.max(np.abs(poles))))
 
 
 def _compare(ours, m_ours, ref, stable_ref, stable_ours):

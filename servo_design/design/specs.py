@@ -25,7 +25,8 @@ class DesignSpecs:
     measured : tuple of str
         Measured plant signals; the controlled one must be among them.
     phase_margin : float
-        Target phase margin [deg] (the PID tuner aims at it exactly).
+        Minimum |phase margin| [deg] (the grid PID aims 1 deg above it on its grid and keeps
+        DESIGN_MARGIN_DEG above it on the exact margins; the verdict has no tolerance).
     gain_margin : float
         Minimum gain margin [dB].
     bandwidth : float or None
