@@ -25,7 +25,7 @@ import pytest
 from servo_design import margins as mgn
 from servo_design.design import DesignSpecs
 from servo_design.design.schedule import design_grid
-from servo_design.linearize import linearize_grid
+from servo_design.linearization import linearize_grid
 from servo_design.plant import HydraulicServoPlant
 
 MEAS = ("x_p", "p_A", "p_B")
