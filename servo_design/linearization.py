@@ -561,8 +561,11 @@ class LinearGrid:
                        states=tuple(str(s) for s in d["states"]), inputs=tuple(str(s) for s in d["inputs"]),
                        hysteresis=str(d["hysteresis"]) if "hysteresis" in d.files else "ignore")
 
-    def save_mat(self, path) -> None:
-        """MATLAB/Octave export: A, B, C, D (n_x, n_p, ., .), grid vectors, signal names, key metrics."""
+    def save_mat(self, path, extra: dict | None = None) -> None:
+        """MATLAB/Octave export: A, B, C, D (n_x, n_p, ., .), grid vectors, signal names, key metrics.
+
+        ``extra`` arrays (e.g. the controllers of controllers.npz) are written beside them.
+        """
         from scipy.io import savemat
         cell = lambda names: np.array(list(names), dtype=object)  # noqa: E731
         data = {"A": self.A, "B": self.B, "C": self.C, "D": self.D,
@@ -573,6 +576,8 @@ class LinearGrid:
                 "x0": self.ops.x, "u0": self.ops.u, "friction": self.friction}
         for k in ("omega_h", "zeta_h", "poles", "velocity_gain", "K_Qx_A", "K_Qx_B", "K_Qp_A", "K_Qp_B"):
             data[k] = self.metrics[k]
+        for k, v in (extra or {}).items():
+            data[k] = cell(v.tolist()) if v.dtype.kind in "US" and v.ndim else v
         savemat(path, data, do_compression=True)
 
 

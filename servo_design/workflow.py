@@ -214,6 +214,7 @@ class RunResult:
     scenarios: list[dict[str, Any]]
     detail_rule: str = ""
     linear_grid: Any = field(default=None, repr=False)
+    controller_exports: dict[str, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -603,7 +604,8 @@ def compute(config, progress: _Progress | None = None, timer: _Timer | None = No
         grid={"positions": positions, "loads": loads}, load_axis=load_axis, specs=spec_rows,
         controllers=controllers, points=points, schedules=schedules, between_points=between,
         details=details, curves=curves, warnings=_dedupe(warnings), timings=dict(timer.times),
-        scenarios=scenarios, detail_rule=rule, linear_grid=lin)
+        scenarios=scenarios, detail_rule=rule, linear_grid=lin,
+        controller_exports=_controller_exports(designs, scheduled, controllers, specs_obj))
 
 
 def _dedupe(items: list[str]) -> list[str]:
@@ -918,6 +920,13 @@ def grid_axes(config) -> tuple[np.ndarray, str, np.ndarray]:
     if lp is None and lf is not None:
         return positions, "F_ext", np.asarray(lf, float)
     return positions, "p_L", np.asarray(lp if lp is not None else [0.0], float)
+
+
+def _controller_exports(designs, scheduled, controllers, specs) -> dict[str, dict[str, np.ndarray]]:
+    """Per controller the arrays of controllers.npz (:func:`servo_design.outputs.controller_arrays`)."""
+    from .outputs import controller_arrays
+    return {c: controller_arrays(c, designs[c].mg, scheduled.get(c), specs.sample_time, specs.valve_command_limit)
+            for c in controllers if hasattr(designs[c], "mg")}
 
 
 def _trim_and_linearize(plant, positions, loads, load_axis):
@@ -1654,8 +1663,42 @@ def _write_models(result: RunResult, folder: Path) -> None:
     lin = result.linear_grid
     if lin is None:
         return
+    lin = _with_measured_outputs(lin, result)
+    ctrl = {k: v for arrays in result.controller_exports.values() for k, v in arrays.items()}
     lin.save_npz(_confined(folder, "linear_models.npz"))
-    lin.save_mat(_confined(folder, "linear_models.mat"))
+    lin.save_mat(_confined(folder, "linear_models.mat"), extra=ctrl)
+    if ctrl:
+        np.savez_compressed(_confined(folder, "controllers.npz"), **ctrl)
+
+
+def _with_measured_outputs(lin, result: RunResult):
+    """The grid with a C/D row for every signal a controller measures (x_p first), named in ``outputs``."""
+    names = list(lin.outputs)
+    for arrays in result.controller_exports.values():
+        for s in arrays[next(k for k in arrays if k.endswith("_inputs"))][1:]:
+            if str(s) not in names:
+                names.append(str(s))
+    if names == list(lin.outputs):
+        return lin
+    from .linearization import Scaling
+    n = lin.A.shape[-1]
+    rows, scales = [], []
+    for s in names:
+        if s in lin.outputs:
+            k = list(lin.outputs).index(s)
+            rows.append(lin.C[..., k, :]), scales.append(lin.scaling.y[k])
+        elif s in lin.states:
+            k = list(lin.states).index(s)
+            rows.append(np.broadcast_to(np.eye(n)[k], lin.A.shape[:2] + (n,))), scales.append(lin.scaling.x[k])
+        else:           # p_L, F_L, p_S: the grid's signal rows, scaled as pressures or forces
+            rows.append(np.broadcast_to(np.asarray(lin.rows[s], float), lin.A.shape[:2] + (n,)))
+            scales.append(lin.scaling.u[1] if s == "F_L" else lin.scaling.x[list(lin.states).index("p_A")])
+    C = np.stack(rows, axis=-2)
+    D = np.zeros(C.shape[:-1] + (lin.B.shape[-1],))
+    import dataclasses
+    return dataclasses.replace(lin, C=C, D=D, outputs=tuple(names),
+                               scaling=Scaling(lin.scaling.x, lin.scaling.u, np.asarray(scales, float)),
+                               y0=None, _cache={})
 
 
 def _write_gains_csv(result: RunResult, path: Path) -> None:

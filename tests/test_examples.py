@@ -62,3 +62,61 @@ def test_example_runs_to_a_complete_report(name, tmp_path, capsys):
     text = "\n".join(p.extract_text() or "" for p in pdf.pages)
     for heading in ("Summary", "System description", "Maps over the operating grid", "Warnings"):
         assert heading in text
+    _check_export(out, doc)
+
+
+def _sampled_loop(lin, ctrl, c, i, j):
+    """-K_y(z) G_y(z) rebuilt from linear_models.npz and controllers.npz alone (python-control, scaled states)."""
+    import control as ct
+    import numpy as np
+    sx = lin["scale_x"]
+    A = lin["A"][i, j] * sx[None, :] / sx[:, None]
+    B = lin["B"][i, j][:, :1] / sx[:, None]
+    outputs = [str(s) for s in lin["outputs"]]
+    meas = [str(s) for s in ctrl[f"{c}_inputs"]][1:]
+    C = np.array([lin["C"][i, j][outputs.index(s)] * sx for s in meas])
+    G = ct.c2d(ct.ss(A, B, C, np.zeros((len(meas), 1))), float(ctrl[f"{c}_dt"]), "zoh")
+    K = ct.ss(ctrl[f"{c}_A"][i, j], ctrl[f"{c}_B"][i, j][:, 1:], ctrl[f"{c}_C"][i, j], ctrl[f"{c}_D"][i, j][:, 1:],
+              float(ctrl[f"{c}_dt"]))
+    return -ct.series(G, K)
+
+
+def _check_export(out, doc):
+    """Issue 14 item 7: every sampled loop rebuilt from the exported files matches the reported margins.
+
+    Reference: python-control's stability_margins (frd method on a dense grid up to Nyquist; its poly
+    method is numerically off on these sampled loops, see tests/test_margins.py), the reported PM and
+    GM being the crossings of smallest magnitude, signs kept; stability from the closed-loop poles.
+    """
+    import warnings
+    import control as ct
+    import numpy as np
+    lin, ctrl = np.load(out / "linear_models.npz"), np.load(out / "controllers.npz")
+    for p in doc["operating_points"]:
+        i, j = p["grid_index"]
+        for c, d in p["designs"].items():
+            s = d["sampled"]
+            L = _sampled_loop(lin, ctrl, c, i, j)
+            poles = ct.poles(ct.feedback(L, 1))
+            assert bool(np.all(np.abs(poles) < 1)) == s["stable"], (c, i, j)
+            dt = float(ctrl[f"{c}_dt"])
+            w = np.logspace(-1, np.log10(np.pi / dt), 30001)[:-1]
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                gm, pm, _, wpc, wgc, _ = ct.stability_margins(ct.frd(ct.minreal(L, verbose=False), w),
+                                                              returnall=True)
+            gains = [(f, m) for f, m in zip(np.asarray(wgc) / (2 * np.pi), np.asarray(pm, float))]
+            phases = [(f, 20 * np.log10(g)) for f, g in zip(np.asarray(wpc) / (2 * np.pi), np.asarray(gm, float))
+                      if np.isfinite(g) and g > 0]
+            ours_g = sorted(x["frequency_hz"] for x in s["crossings"] if x["type"] == "gain")
+            assert len(ours_g) == len(gains), (c, i, j, ours_g, gains)
+            for f, (fr, _) in zip(ours_g, sorted(gains)):
+                assert f == pytest.approx(fr, rel=0.01)
+            if gains:
+                f_sel, pm_sel = min(gains, key=lambda x: abs(x[1]))
+                assert s["phase_margin_deg"] == pytest.approx(pm_sel, abs=0.5), (c, i, j)
+                assert s["crossover_hz"] == pytest.approx(f_sel, rel=0.01), (c, i, j)
+            if phases:
+                f_sel, gm_sel = min(phases, key=lambda x: abs(x[1]))
+                assert s["gain_margin_db"] == pytest.approx(gm_sel, abs=0.2), (c, i, j)
+                assert s["phase_crossover_hz"] == pytest.approx(f_sel, rel=0.01), (c, i, j)
