@@ -44,6 +44,12 @@ MAX_AXIS_POINTS = 200
 MAX_GRID_POINTS = 2000
 #: Most controller samples in one verification scenario (the simulator's default step limit, max_steps).
 MAX_SIM_SAMPLES = 2_000_000
+#: Longest step-response horizon of the figures and the nonlinear step runs [s] (a scenario without
+#: ``duration`` runs up to this long after its ``time``; a large step longer, to slew at full opening).
+MAX_STEP_HORIZON_S = 5.0
+#: Simulated time of a ramp, sine, hold or end_stop scenario without ``duration`` [s]
+#: (the default of :class:`servo_design.sim.scenarios.Scenario`).
+DEFAULT_SCENARIO_S = 0.5
 
 
 class ConfigError(ValueError):
@@ -427,6 +433,9 @@ def _axis(unit: str, spec: ParamSpec) -> Callable:
                     ends[key] = parse_quantity(v[key], unit, ex)
                 except _Problem as e:
                     raise _Problem(e.text, (key,)) from None
+            if num == 1 and ends["stop"] != ends["start"]:
+                raise _Problem(f"1 gives the one point start = {show(ends['start'], spec)} and ignores stop = "
+                               f"{show(ends['stop'], spec)}, expected num >= 2 (or a list for one point)", ("num",))
             if num > 1 and ends["stop"] <= ends["start"]:
                 raise _Problem(f"{show(ends['stop'], spec)} must be greater than start = "
                                f"{show(ends['start'], spec)}", ("stop",))
@@ -924,7 +933,30 @@ def _resolve_components(m) -> tuple[dict[str, Any], dict[str, Any]]:
         "friction": _build("friction", comp.Friction, _given(m.friction)),
         "options": _build("options", comp.Options, _given(m.options)),
     }
+    _check_edges(out["valve"])
     return out, {"oil": oil, "preset": preset}
+
+
+def _check_edges(valve) -> None:
+    """A valve that can meter: each chamber keeps an edge, and one chamber can both fill and drain.
+
+    ``edge_factors`` scale the edges P-A, A-T, P-B, B-T. A chamber with both
+    its edges at 0 is sealed (its pressure has no equation at rest: the trim's
+    Jacobian is singular). A chamber with only one edge is pinned at rest to
+    p_s or p_T; that is a three-way control when the other chamber has both
+    edges, but with no such chamber nothing can set the load pressure (no rest
+    state, no supply or no return), so the trim cannot converge.
+    """
+    f = [float(x) for x in valve.edge_factors]
+    shown = "[" + ", ".join(f"{x:g}" for x in f) + "]"
+    p = "valve.edge_factors"
+    for side, (inlet, outlet) in (("A", (f[0], f[1])), ("B", (f[2], f[3]))):
+        if inlet == 0.0 and outlet == 0.0:
+            raise ConfigError(p, f"{p}: {shown} closes both edges of chamber {side} (P-{side} and {side}-T), "
+                                 f"expected at least one of them > 0 (a sealed chamber cannot be controlled)")
+    if not ((f[0] > 0 and f[1] > 0) or (f[2] > 0 and f[3] > 0)):
+        raise ConfigError(p, f"{p}: {shown} leaves no chamber with both a supply and a return edge, expected "
+                             "P-A and A-T > 0, or P-B and B-T > 0 (otherwise no rest state holds the load)")
 
 
 def _line_defaults(side: str, given: dict[str, Any]) -> dict[str, Any]:
@@ -1096,6 +1128,75 @@ def _check_scenario_loop(i: int, s: dict[str, Any], loop: str, motor: bool) -> N
                              f"expected {want} (or load_step, hold)")
 
 
+def scenario_horizon(s: dict[str, Any], v_max: tuple[float, float] = (math.inf, math.inf)) -> tuple[float, str]:
+    """Longest time a verification scenario simulates [s], and what sets it.
+
+    A given ``duration`` is the horizon. Without one, the workflow
+    (:func:`servo_design.workflow._scenario_kwargs`) runs a step, reference
+    step or load step for ``time`` plus the loop's step horizon, at most
+    :data:`MAX_STEP_HORIZON_S`, and a position step at least twice its slew
+    time at the no-load velocity ``v_max`` (extend, retract); a ramp, sine,
+    hold or end stop for :data:`DEFAULT_SCENARIO_S`.
+    """
+    if "duration" in s:
+        return s["duration"], "its duration"
+    t0 = s.get("time", 0.0)
+    cap = f"time + up to MAX_STEP_HORIZON_S = {MAX_STEP_HORIZON_S:g} s"
+    if s["type"] == "step":
+        v = v_max[0] if s["size"] >= 0 else v_max[1]
+        slew = 2.0 * abs(s["size"]) / v if v > 0 else math.inf
+        if slew > MAX_STEP_HORIZON_S:
+            return t0 + slew, f"time + twice the slew time at the no-load velocity {v * 1e3:.4g} mm/s"
+        return t0 + MAX_STEP_HORIZON_S, cap
+    if s["type"] in ("load_step", "velocity_step", "speed_step", "force_step", "pressure_step"):
+        return t0 + MAX_STEP_HORIZON_S, cap
+    return DEFAULT_SCENARIO_S, f"the default duration {DEFAULT_SCENARIO_S:g} s"
+
+
+def _check_scenario_samples(i: int, s: dict[str, Any], h: float, fig: dict[str, Any], warnings: list[str]) -> None:
+    """The samples a scenario simulates, given or implied, against :data:`MAX_SIM_SAMPLES`.
+
+    The simulator stores every controller sample and steps at least once per
+    sample, so the count bounds both memory and time. A scenario without
+    ``duration`` counts at its implied horizon (:func:`scenario_horizon`).
+    """
+    hs = DESIGN_PARAMS["sample_time"]
+    for key in ("duration", "time"):
+        if key in s and not s[key] / h <= MAX_SIM_SAMPLES:
+            p = f"verification.scenarios[{i}].{key}"
+            raise ConfigError(p, f"{p}: {s[key]:g} s is {s[key] / h:.3g} samples of design.sample_time = "
+                                 f"{show(h, hs)}, expected at most {MAX_SIM_SAMPLES} samples (the "
+                                 "simulator's step limit)")
+    if "duration" in s:
+        return
+    t_end, why = scenario_horizon(s, (fig["v_max_extend"], fig["v_max_retract"]))
+    p = f"verification.scenarios[{i}].duration"
+    if not t_end / h <= MAX_SIM_SAMPLES:
+        raise ConfigError(p, f"{p}: not given, so the run lasts up to {t_end:.4g} s ({why}), which is "
+                             f"{t_end / h:.3g} samples of design.sample_time = {show(h, hs)}, expected at most "
+                             f"{MAX_SIM_SAMPLES} samples (the simulator's step limit)")
+    if s["type"] == "ramp" and s["velocity"] != 0:
+        t_ramp = s.get("time", 0.0) + abs(s["distance"] / s["velocity"])
+        if t_ramp > t_end:
+            warnings.append(f"{p}: not given, so the run lasts {t_end:g} s, but the ramp ends at {t_ramp:.4g} s "
+                            "(time + distance / velocity): it is cut short (give a duration)")
+
+
+def _check_actuator_resolved(cfg: RunConfig, fig: dict[str, Any]) -> None:
+    """A hydraulic natural frequency the model can compute (finite and > 0); else the actuator is degenerate."""
+    f_lo, f_hi = fig["f_h_min_hz"], fig["f_h_max_hz"]
+    if math.isfinite(f_lo) and math.isfinite(f_hi) and f_lo > 0.0:
+        return
+    c = cfg.components
+    if c["motor"] is not None:
+        key, size = "motor.displacement", f"{c['motor'].displacement:.3g} m^3"
+    else:
+        key, size = "cylinder.bore", f"{c['cylinder'].bore:.3g} m"
+    raise ConfigError(key, f"{key}: {size} gives piston areas of {fig['area_a_m2']:.3g} m^2 and a hydraulic "
+                           f"natural frequency of {f_lo:.3g} ... {f_hi:.3g} Hz, expected an actuator the model "
+                           "can resolve (a finite natural frequency > 0)")
+
+
 def _check_timing(cfg: RunConfig, warnings: list[str]) -> None:
     """Sample time against the demanded loop speed and the scenario lengths; valve against the bandwidth (warnings)."""
     d = cfg.design
@@ -1109,20 +1210,16 @@ def _check_timing(cfg: RunConfig, warnings: list[str]) -> None:
     if d["loop"] in ("force", "pressure") and env.stiffness == 0 and cfg.components["motor"] is None:
         warnings.append(f"design.loop: a {d['loop']} loop on a free mass (environment.stiffness = 0) holds no "
                         "force at rest and reaches almost no bandwidth; give the environment it presses on")
+    fig = derived_figures(cfg)
+    _check_actuator_resolved(cfg, fig)
     for i, s in enumerate(cfg.scenarios):
-        for key in ("duration", "time"):  # the simulator stores every sample and steps at least once per sample
-            if key in s and s[key] / h > MAX_SIM_SAMPLES:
-                p = f"verification.scenarios[{i}].{key}"
-                raise ConfigError(p, f"{p}: {s[key]:g} s is {s[key] / h:.3g} samples of design.sample_time = "
-                                     f"{show(h, hs)}, expected at most {MAX_SIM_SAMPLES} samples (the "
-                                     "simulator's step limit)")
+        _check_scenario_samples(i, s, h, fig, warnings)
     for key in ("bandwidth", "crossover"):
         f = specs[key]
         if f is not None and h > 1.0 / (10.0 * f):
             raise ConfigError("design.sample_time",
                               f"design.sample_time: {show(h, hs)} is too slow for design.specs.{key} = {f:g} Hz, "
                               f"expected <= {show(1.0 / (10.0 * f), hs)} (10 samples per period)")
-    fig = derived_figures(cfg)
     f_h_min, f_h_max = fig["f_h_min_hz"], fig["f_h_max_hz"]
     if h > 1.0 / (5.0 * f_h_max):
         warnings.append(f"design.sample_time: {show(h, hs)} samples the hydraulic resonance (up to {f_h_max:.3g} Hz) "
@@ -1150,6 +1247,96 @@ def _check_timing(cfg: RunConfig, warnings: list[str]) -> None:
             warnings.append(f"lines.{side}.length: {r['length_m']:g} m is longer than c/(10 f_max) = "
                             f"{r['limit_m']:.3g} m (f_max = {fig['f_max_hz']:.3g} Hz) but modelled lumped: line "
                             f"dynamics are not negligible (set lines.{side}.model: auto or distributed)")
+
+
+#: fluid.bulk_modulus keys -> the bulk-modulus models that read them (Fluid.bulk_modulus_args).
+BULK_KEY_MODELS = {"value": ("constant", "air"), "E_max": ("lee", "hoffmann"), "a1": ("lee",), "a2": ("lee",),
+                   "a3": ("lee",), "p_max": ("lee",), "air_fraction": ("air",), "reference_pressure": ("air",),
+                   "polytropic_exponent": ("air",)}
+
+
+def _shown(path: str, value: Any) -> str:
+    spec = param_spec(path)
+    if spec is not None and isinstance(value, float) and spec.choices is None:
+        return show(value, spec)
+    return str(value).lower() if isinstance(value, bool) else str(value)
+
+
+def _inert(path: str, value: Any, why: str) -> str:
+    return f"{path}: {_shown(path, value)} has no effect {why}"
+
+
+def _inert_keys(m, cfg: RunConfig) -> list[str]:
+    """Warnings for keys the user set that the chosen models do not read (one per key, naming it).
+
+    Only keys given in the file count, never defaults. The rules follow what
+    the plant packs (plant.HydraulicServoPlant._pack, _pack_extension) and
+    what the workflow passes to the simulator (workflow._scenario_kwargs).
+    """
+    c, out = cfg.components, []
+    bm = m.fluid.bulk_modulus
+    model = c["fluid"].bulk_modulus_model
+    if isinstance(bm, BaseModel):
+        for key, value in _given(bm).items():
+            models = BULK_KEY_MODELS.get(key)
+            if models and model not in models:
+                out.append(_inert(f"fluid.bulk_modulus.{key}", value, f"with fluid.bulk_modulus.model = {model} "
+                                  f"(only {' and '.join(models)} read{'s' if len(models) == 1 else ''} it)"))
+    out += _inert_power_unit(_given(m.power_unit), c["power_unit"])
+    rule = derived_figures(cfg)["line_rule"]["lines"]
+    for side in LINE_SIDES:
+        out += _inert_line(side, _given(getattr(m.lines, side)), c[f"line_{side}"], rule[side])
+    valve, fric = _given(m.valve), _given(m.friction)
+    if "hysteresis_smoothing" in valve and c["valve"].hysteresis == 0:
+        out.append(_inert("valve.hysteresis_smoothing", valve["hysteresis_smoothing"],
+                          "with valve.hysteresis = 0 (it smooths the hysteresis sign only)"))
+    if c["motor"] is not None:
+        for key, value in fric.items():
+            out.append(_inert(f"friction.{key}", value, "with a motor (its friction is motor.viscous_torque, "
+                              "coulomb_torque, static_torque, stribeck_speed, smoothing_speed)"))
+        if "include_oil_mass" in _given(m.options):
+            out.append(_inert("options.include_oil_mass", c["options"].include_oil_mass,
+                              "with a motor (the oil in a motor does not move with the shaft)"))
+    elif "stribeck_velocity" in fric and c["friction"].static == 0:
+        out.append(_inert("friction.stribeck_velocity", fric["stribeck_velocity"],
+                          "with friction.static = 0 (it sets the decay of the static excess only)"))
+    env = _given(m.environment)
+    if "position" in env and c["environment"].stiffness == 0:
+        out.append(_inert("environment.position", env["position"], "with environment.stiffness = 0 (no spring)"))
+    for i, sc in enumerate(cfg.scenarios):
+        if sc["type"] == "sine" and "time" in sc:
+            out.append(_inert(f"verification.scenarios[{i}].time", f"{sc['time']:g} s",
+                              "for a sine scenario (the sine starts at t = 0)"))
+    return out
+
+
+def _inert_power_unit(given: dict[str, Any], pu) -> list[str]:
+    out = []
+    for key, value in given.items():
+        path = f"power_unit.{key}"
+        if key == "type":
+            continue
+        if pu.type == "ideal":
+            out.append(_inert(path, value, "with power_unit.type = ideal (a constant supply pressure; give "
+                                           "type fixed_pump or compensated_pump)"))
+        elif key == "compensator_band" and pu.type != "compensated_pump":
+            out.append(_inert(path, value, f"with power_unit.type = {pu.type} (only compensated_pump reads it)"))
+        elif key in ("accumulator_precharge", "polytropic_exponent") and pu.accumulator_volume == 0:
+            out.append(_inert(path, value, "with power_unit.accumulator_volume = 0 (no accumulator)"))
+    return out
+
+
+def _inert_line(side: str, given: dict[str, Any], line, rule: dict[str, Any]) -> list[str]:
+    out = []
+    for key, value in given.items():
+        path = f"lines.{side}.{key}"
+        if line.length == 0 and key in ("diameter", "model", "segments", "friction"):
+            out.append(_inert(path, value, f"with lines.{side}.length = 0 (no line)"))
+        elif key in ("segments", "friction") and not rule["distributed"] and line.length > 0:
+            why = (f"with lines.{side}.model = lumped" if line.model == "lumped" else
+                   f"with lines.{side}.model = auto, which lumps this line ({rule['reason']})")
+            out.append(_inert(path, value, f"{why}; only a distributed line has segments and line friction"))
+    return out
 
 
 def derived_figures(cfg: RunConfig, n: int = 201) -> dict[str, Any]:
@@ -1255,6 +1442,7 @@ def parse_config(data: Any, *, source: str = "config", sha256: str = "") -> RunC
     except ValueError as e:
         raise ConfigError("", f"{source}: {e}") from None
     _check_timing(cfg, warnings)
+    warnings += _inert_keys(m, cfg)
     try:  # the design layer's own checks of the specs, so a bad spec is a config error (exit 2)
         cfg.design_specs()
     except ImportError:

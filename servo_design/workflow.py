@@ -50,8 +50,9 @@ LOCAL_STEP_FRACTION = 0.005
 #: Skip the per-point nonlinear check when the first simulations predict more than this [s].
 LOCAL_CHECK_BUDGET_S = 20.0
 
-#: Longest step-response horizon of the figures and the nonlinear step runs [s].
-MAX_STEP_HORIZON_S = 5.0
+#: Longest step-response horizon of the figures and the nonlinear step runs [s] (declared with the
+#: other limits in :mod:`servo_design.config`, which checks scenario lengths against it).
+from .config import MAX_STEP_HORIZON_S  # noqa: E402
 
 CONTROLLER_LABELS = {"pid": "PID", "pi": "PI", "p": "P", "lqi": "LQI", "lqr": "LQR",
                      "state_feedback": "State feedback"}
