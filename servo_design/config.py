@@ -1452,17 +1452,49 @@ def parse_config(data: Any, *, source: str = "config", sha256: str = "") -> RunC
     return cfg
 
 
+def decode_config(raw: bytes, source: str = "config") -> str:
+    """Config bytes -> text: at most :data:`MAX_BYTES`, strict UTF-8 (as ``run``, ``check`` and ``sweep`` read)."""
+    if len(raw) > MAX_BYTES:
+        size = f"more than {MAX_BYTES / 1e6:g} MB" if len(raw) == MAX_BYTES + 1 else f"{len(raw) / 1e6:.1f} MB"
+        raise ConfigError("", f"{source}: file is {size}, expected at most {MAX_BYTES / 1e6:g} MB")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError("", f"{source}: not UTF-8 text (byte {e.start})") from None
+
+
 def load_config_text(text: str | bytes, source: str = "config") -> RunConfig:
     """Validate YAML text (or bytes) into a :class:`RunConfig`."""
     raw = text.encode("utf-8", "surrogatepass") if isinstance(text, str) else text
-    if len(raw) > MAX_BYTES:
-        raise ConfigError("", f"{source}: file is {len(raw) / 1e6:.1f} MB, expected at most {MAX_BYTES / 1e6:g} MB")
-    try:
-        decoded = raw.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise ConfigError("", f"{source}: not UTF-8 text (byte {e.start})") from None
-    data = read_yaml(decoded, source)
+    data = read_yaml(decode_config(raw, source), source)
     return parse_config(data, source=source, sha256=hashlib.sha256(raw).hexdigest())
+
+
+def read_config_bytes(path: str | Path) -> bytes:
+    """The bytes of a config file, reading at most :data:`MAX_BYTES` + 1 (an endless ``/dev/zero`` stops there).
+
+    Raises
+    ------
+    ConfigError
+        The file is larger than :data:`MAX_BYTES`, a folder, or unreadable.
+    """
+    p = Path(path)
+    try:
+        size = p.stat().st_size
+        if size > MAX_BYTES:
+            raise ConfigError("", f"{p}: file is {size / 1e6:.1f} MB, expected at most {MAX_BYTES / 1e6:g} MB")
+        with p.open("rb") as fh:
+            raw = fh.read(MAX_BYTES + 1)
+    except ConfigError:
+        raise
+    except IsADirectoryError:
+        raise ConfigError("", f"{p}: is a directory, expected a YAML file") from None
+    except OSError as e:
+        raise ConfigError("", f"{p}: cannot read the file ({e.strerror or e})") from None
+    if len(raw) > MAX_BYTES:
+        raise ConfigError("", f"{p}: file is more than {MAX_BYTES / 1e6:g} MB, expected at most "
+                              f"{MAX_BYTES / 1e6:g} MB")
+    return raw
 
 
 def load_config(path: str | Path) -> RunConfig:
@@ -1482,17 +1514,4 @@ def load_config(path: str | Path) -> RunConfig:
     ConfigError
         One line naming the key path, the value and what was expected.
     """
-    p = Path(path)
-    try:
-        size = p.stat().st_size
-        if size > MAX_BYTES:
-            raise ConfigError("", f"{p}: file is {size / 1e6:.1f} MB, expected at most {MAX_BYTES / 1e6:g} MB")
-        with p.open("rb") as fh:
-            raw = fh.read(MAX_BYTES + 1)
-    except ConfigError:
-        raise
-    except IsADirectoryError:
-        raise ConfigError("", f"{p}: is a directory, expected a YAML file") from None
-    except OSError as e:
-        raise ConfigError("", f"{p}: cannot read the file ({e.strerror or e})") from None
-    return load_config_text(raw, str(p))
+    return load_config_text(read_config_bytes(path), str(Path(path)))

@@ -34,16 +34,23 @@ import json
 import math
 import os
 import shutil
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .config import MAX_BYTES, ConfigError, parse_config, read_yaml
+from .config import ConfigError, decode_config, parse_config, read_config_bytes, read_yaml
 from .units import UnitError, to_si as _to_si
 
 EXECUTORS = ("serial", "processes", "dask")
+#: Most variants of a parameter study (each is a full design run), checked before any is built.
+MAX_VARIANTS = 10_000
+#: Most Monte-Carlo samples (each a fixed-design evaluation; about 4 kB of config per sample in memory).
+MAX_SAMPLES = 100_000
+#: Most values of one study axis given as {start, stop, num}.
+MAX_AXIS_VALUES = 10_000
 
 
 def to_si(value, unit, *, where):
@@ -71,15 +78,56 @@ class Distribution:
     high: float = math.inf
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        """``n`` samples, redrawn (at most 100 rounds) where they fall outside [low, high]."""
+        """``n`` samples, redrawn (at most 100 rounds) where they fall outside [low, high].
+
+        Samples still outside after 100 rounds (a narrow window in a tail) are
+        drawn from the truncated distribution by its inverse CDF, so any window
+        that :func:`truncated_mass` accepts yields ``n`` samples.
+        """
         out = self._draw(rng, n)
         for _ in range(100):
             bad = (out < self.low) | (out > self.high)
             if not bad.any():
                 return out
             out[bad] = self._draw(rng, int(bad.sum()))
-        raise ValueError(f"sweep.monte_carlo.parameters.{self.path}: bounds [{self.low:g}, {self.high:g}] "
-                         "exclude almost all of the distribution")
+        bad = (out < self.low) | (out > self.high)
+        if self.kind != "uniform" and self.b > 0:
+            out[bad] = self._truncated(rng, int(bad.sum()))
+            bad = (out < self.low) | (out > self.high)
+        if bad.any():
+            raise ConfigError(f"sweep.monte_carlo.parameters.{self.path}",
+                              f"sweep.monte_carlo.parameters.{self.path}: bounds [{self.low:g}, {self.high:g}] "
+                              "exclude almost all of the distribution, expected bounds that overlap it")
+        return out
+
+    def _z_bounds(self) -> tuple[float, float]:
+        """[low, high] in standard-normal units of the (log-)normal."""
+        if self.kind == "normal":
+            return (self.low - self.a) / self.b, (self.high - self.a) / self.b
+        lo = math.log(self.low / self.a) / self.b if self.low > 0 else -math.inf
+        hi = math.log(self.high / self.a) / self.b if self.high > 0 else -math.inf
+        return lo, hi
+
+    def _truncated(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        from scipy.special import ndtri
+        z_lo, z_hi = self._z_bounds()
+        if z_lo > 0:          # upper tail: work with survival probabilities (no cancellation near 1)
+            z = -ndtri(rng.uniform(_upper(z_hi), _upper(z_lo), n))
+        else:
+            z = ndtri(rng.uniform(_upper(-z_lo), _upper(-z_hi), n))
+        z = np.clip(z, z_lo, z_hi)
+        return self.a + self.b * z if self.kind == "normal" else self.a * np.exp(self.b * z)
+
+    def truncated_mass(self) -> float:
+        """Probability of [low, high] under the untruncated distribution."""
+        if self.kind == "uniform":
+            return 1.0
+        if self.b == 0:
+            return 1.0 if self.low <= self.a <= self.high else 0.0
+        z_lo, z_hi = self._z_bounds()
+        if z_lo > 0:
+            return _upper(z_lo) - _upper(z_hi)
+        return _upper(-z_hi) - _upper(-z_lo)
 
     def _draw(self, rng, n):
         if self.kind == "normal":
@@ -87,6 +135,15 @@ class Distribution:
         if self.kind == "uniform":
             return rng.uniform(self.a, self.b, n)
         return self.a * np.exp(rng.normal(0.0, self.b, n))
+
+
+def _upper(z: float) -> float:
+    """Standard-normal survival function Q(z) = P(Z > z)."""
+    return 0.5 * math.erfc(z / math.sqrt(2.0))
+
+
+#: Least probability a Monte-Carlo truncation window [low, high] must keep of its distribution.
+MIN_TRUNCATED_MASS = 1e-6
 
 
 @dataclass(frozen=True)
@@ -148,11 +205,14 @@ def _values(where: str, v: Any) -> list:
         if extra:
             raise ConfigError(where, f"{where}: unknown key {sorted(extra)[0]!r}, expected start, stop, num")
         num = v["num"]
-        if not isinstance(num, int) or isinstance(num, bool) or num < 1 or num > 10000:
-            raise ConfigError(f"{where}.num", f"{where}.num: {num!r}, expected an integer 1 ... 10000")
+        if not isinstance(num, int) or isinstance(num, bool) or num < 1 or num > MAX_AXIS_VALUES:
+            raise ConfigError(f"{where}.num", f"{where}.num: {num!r}, expected an integer 1 ... {MAX_AXIS_VALUES}")
         unit = _unit_of_text(v["start"])
         a = to_si(v["start"], unit, where=f"{where}.start")
         b = to_si(v["stop"], unit, where=f"{where}.stop")
+        if num == 1 and a != b:
+            raise ConfigError(f"{where}.num", f"{where}.num: 1 gives the one value start = {v['start']} and ignores "
+                                              f"stop = {v['stop']}, expected num >= 2 (or a list for one value)")
         return [f"{float(x)!r} {unit}" if unit else float(x) for x in np.linspace(a, b, num)]
     raise ConfigError(where, f"{where}: {v!r}, expected a list of values or {{start, stop, num}}")
 
@@ -200,7 +260,16 @@ def _distribution(where: str, path: str, unit: str, v: Any) -> Distribution:
         raise ConfigError(f"{where}.median", f"{where}.median: {a:g}, expected > 0")
     if not low < high:
         raise ConfigError(where, f"{where}: low = {low:g} must be below high = {high:g}")
-    return Distribution(path, kind, a, b, low, high)
+    d = Distribution(path, kind, a, b, low, high)
+    mass = d.truncated_mass()
+    if not mass >= MIN_TRUNCATED_MASS:
+        key = "low" if "low" in v and (low > a or "high" not in v) else "high"
+        u = f" {unit}" if unit else ""
+        spread = f"{b:g}{u}" if kind == "normal" else f"{b:g}"
+        raise ConfigError(f"{where}.{key}", f"{where}.{key}: [{low:g}, {high:g}]{u} keeps {mass:.3g} of the {kind} "
+                                            f"distribution ({need[0]} {a:g}{u}, {need[1]} {spread}), expected "
+                                            f"bounds that keep at least {MIN_TRUNCATED_MASS:g} of it")
+    return d
 
 
 def _check_path(where: str, path: str) -> None:
@@ -214,6 +283,18 @@ def _check_path(where: str, path: str) -> None:
     near = difflib.get_close_matches(path, paths, n=1)
     hint = f" (did you mean {near[0]!r}?)" if near else ""
     raise ConfigError(where, f"{where}: unknown key path{hint}, expected a config key such as supply.pressure")
+
+
+def _check_variant_count(study: dict[str, list], mode: str) -> None:
+    """The number of study variants against :data:`MAX_VARIANTS`, before any variant is built."""
+    if not study:
+        return
+    sizes = [len(v) for v in study.values()]
+    n = math.prod(sizes) if mode == "grid" else sizes[0]
+    if n > MAX_VARIANTS:
+        how = " x ".join(str(k) for k in sizes) + f" = {n}" if mode == "grid" and len(sizes) > 1 else str(n)
+        raise ConfigError("sweep.study.parameters", f"sweep.study.parameters: {how} variants ({mode} mode), expected "
+                                                    f"at most {MAX_VARIANTS} (MAX_VARIANTS; each is a full design run)")
 
 
 def parse_sweep(section: Any, base: dict) -> SweepSpec:
@@ -246,15 +327,16 @@ def parse_sweep(section: Any, base: dict) -> SweepSpec:
             study[str(path)] = _values(f"sweep.study.parameters.{path}", v)
         if mode == "zip" and len({len(v) for v in study.values()}) > 1:
             raise ConfigError("sweep.study.parameters", "sweep.study.parameters: lists of unequal length in zip mode")
+        _check_variant_count(study, mode)
     samples, seed, unc = 0, 0, []
     if "monte_carlo" in section:
         mc = section["monte_carlo"]
         if not isinstance(mc, dict):
             raise ConfigError("sweep.monte_carlo", "sweep.monte_carlo: expected {samples, seed, parameters}")
         samples = mc.get("samples", 100)
-        if not isinstance(samples, int) or isinstance(samples, bool) or not 1 <= samples <= 100000:
+        if not isinstance(samples, int) or isinstance(samples, bool) or not 1 <= samples <= MAX_SAMPLES:
             raise ConfigError("sweep.monte_carlo.samples", f"sweep.monte_carlo.samples: {samples!r}, expected an "
-                                                           "integer 1 ... 100000")
+                                                           f"integer 1 ... {MAX_SAMPLES}")
         seed = mc.get("seed", 0)
         if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
             raise ConfigError("sweep.monte_carlo.seed", f"sweep.monte_carlo.seed: {seed!r}, expected an integer >= 0")
@@ -536,13 +618,8 @@ def mc_statistics(rows: list[dict]) -> dict[str, Any]:
 def load_sweep(path: str | Path) -> tuple[Any, dict, SweepSpec, str]:
     """Read a config with a ``sweep:`` section: (nominal RunConfig, base dict, SweepSpec, sha256)."""
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as e:
-        raise ConfigError("", f"{p}: cannot read the file ({e.strerror or e})") from None
-    if len(raw) > MAX_BYTES:
-        raise ConfigError("", f"{p}: file is {len(raw) / 1e6:.1f} MB, expected at most {MAX_BYTES / 1e6:g} MB")
-    data = read_yaml(raw.decode("utf-8", errors="replace"), str(p))
+    raw = read_config_bytes(p)          # as run: at most MAX_BYTES + 1 bytes read, strict UTF-8
+    data = read_yaml(decode_config(raw, str(p)), str(p))
     if not isinstance(data, dict) or "sweep" not in data:
         raise ConfigError("sweep", f"{p}: no sweep section, expected sweep: {{study: ...}} or {{monte_carlo: ...}}")
     section = data.pop("sweep")
@@ -564,6 +641,39 @@ def task_store(out_dir: Path) -> Path:
     """
     out_dir = Path(out_dir).resolve()
     return out_dir.parent / f".{out_dir.name}.tasks"
+
+
+def _scalar(x: Any) -> bool:
+    return x is None or isinstance(x, (bool, int, float, str))
+
+
+def read_cached_row(f: Path, v: Variant) -> tuple[dict | None, str]:
+    """A finished task's row from the store, checked against its variant: (row, "") or (None, what is wrong).
+
+    The row must be a JSON object of scalars (or lists of scalars) whose
+    ``index`` and ``key`` (and a sample's ``seed``) are the variant's, with a
+    bool ``ok`` and a str ``error``. Anything else (a torn or edited file) is
+    recomputed by the caller rather than trusted.
+    """
+    try:
+        row = json.loads(f.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        return None, f"not a readable JSON task file ({type(e).__name__})"
+    if not isinstance(row, dict):
+        return None, f"holds a JSON {type(row).__name__}, expected an object (one result row)"
+    want = {"index": v.index, "key": v.key} | ({"seed": v.seed} if v.kind == "monte_carlo" else {})
+    for k, value in want.items():
+        if k not in row:
+            return None, f"has no '{k}'"
+        got = row[k]
+        if isinstance(got, bool) or type(got) is not type(value) or got != value:
+            return None, f"'{k}' is {json.dumps(got)[:40]}, expected {json.dumps(value)} (its variant)"
+    if not isinstance(row.get("ok"), bool) or not isinstance(row.get("error"), str):
+        return None, "'ok' or 'error' is missing or of the wrong type, expected a bool and a str"
+    for k, value in row.items():
+        if not (_scalar(value) or (isinstance(value, list) and all(_scalar(x) for x in value))):
+            return None, f"'{k}' is a {type(value).__name__}, expected a number, text, bool or null"
+    return row, ""
 
 
 def _store_row(store: Path, row: dict) -> None:
@@ -609,14 +719,19 @@ def run_sweep(path: str | Path, *, executor: str = "processes", scheduler: str |
     store = task_store(out_dir)
     store.mkdir(parents=True, exist_ok=True)
     cached: dict[str, dict] = {}
+    cache_warnings: list[str] = []
     if resume:
         for v in variants:
             f = store / f"{v.key}.json"
             if f.is_file():
-                try:
-                    cached[v.key] = json.loads(f.read_text())
-                except ValueError:        # a torn file cannot happen (atomic writes); recompute if it does
-                    pass
+                row, problem = read_cached_row(f, v)
+                if problem:
+                    cache_warnings.append(f"{f}: {problem}; the task is recomputed")
+                else:
+                    cached[v.key] = row
+    if progress:
+        for w in cache_warnings:
+            print(f"warning: {w}", file=sys.stderr)
     todo = [v for v in variants if v.key not in cached]
     extra = None
     fn = evaluate_study_variant
@@ -641,7 +756,7 @@ def run_sweep(path: str | Path, *, executor: str = "processes", scheduler: str |
     best = pick_best(rows, spec.objective, spec.subject_to)
     stats = mc_statistics(rows) if spec.kind == "monte_carlo" else {}
     from .workflow import _versions
-    warnings = [f"variant {r['index']}: {r['error']}" for r in rows if not r.get("ok")]
+    warnings = cache_warnings + [f"variant {r['index']}: {r['error']}" for r in rows if not r.get("ok")]
     prov = {"config_sha256": sha, "versions": _versions(), "seed": spec.seed, "n_variants": len(variants),
             "reused_tasks": len(cached)}
     result = SweepResult(nominal.name, spec.kind, spec, rows, cols, best, stats, prov, warnings)

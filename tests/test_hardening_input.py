@@ -233,7 +233,7 @@ def test_endless_file_is_read_bounded(tmp_path, monkeypatch, capsys):
     # a character device reports size 0 and never ends: the reader stops after MAX_BYTES + 1 bytes
     monkeypatch.chdir(tmp_path)
     rc, out, err = _run_cli(["run", "/dev/zero", "--out", "out", "--quiet"], capsys)
-    assert (rc, out, err) == (2, "", "servo-design: error: /dev/zero: file is 1.0 MB, expected at most 1 MB\n")
+    assert (rc, out, err) == (2, "", "servo-design: error: /dev/zero: file is more than 1 MB, expected at most 1 MB\n")
     assert list(tmp_path.iterdir()) == []
 
 
