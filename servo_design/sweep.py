@@ -437,7 +437,7 @@ def _flat_summary(result) -> dict[str, Any]:
             row[f"{c}.{s['key']}.met"] = bool(s["met"])
     wh = [p.natural_frequency_hz for p in result.points]
     row["omega_h_min_hz"] = float(min(wh)) if wh else None
-    for tr in [t for d in result.details for t in d.traces]:
+    for tr in result.verification_runs:
         for k in ("overshoot_pct", "settling_time_s", "steady_state_error", "tracking_max", "cavitation",
                   "saturation_time_s"):
             if k in tr.metrics:

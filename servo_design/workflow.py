@@ -170,6 +170,18 @@ class DetailPoint:
 
 
 @dataclass
+class VerificationRun:
+    """The metrics of one nonlinear verification run (any grid point; traces are kept at detail points only)."""
+
+    point: int
+    controller: str
+    scenario: str
+    label: str
+    metrics: dict[str, Any]
+    signal: str = "x_p"
+
+
+@dataclass
 class Curves:
     """Physics curves for the system section, evaluated once in the workflow (SI units)."""
 
@@ -214,6 +226,15 @@ class RunResult:
     scenarios: list[dict[str, Any]]
     detail_rule: str = ""
     linear_grid: Any = field(default=None, repr=False)
+    runs: list[VerificationRun] = field(default_factory=list)   # every verification run, all grid points
+
+    @property
+    def verification_runs(self) -> list[VerificationRun]:
+        """Every nonlinear verification run: :attr:`runs`, or those of the detail traces if none were recorded."""
+        if self.runs:
+            return self.runs
+        return [VerificationRun(d.index, t.controller, t.scenario, t.label, t.metrics, getattr(t, "signal", "x_p"))
+                for d in self.details for t in d.traces]
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -277,8 +298,8 @@ class RunResult:
                          "specs": [{"key": s["key"], "worst": s["worst"], "worst_index": s["worst_index"],
                                     "met": s["met"]} for s in r["specs"]]} for r in self.summary()],
             "between_points": self.between_points,
-            "verification": [{"point": d.index, "controller": t.controller, "scenario": t.scenario,
-                              "metrics": t.metrics} for d in self.details for t in d.traces],
+            "verification": [{"point": v.point, "controller": v.controller, "scenario": v.scenario,
+                              "metrics": v.metrics} for v in self.verification_runs],
             "detail_points": [d.index for d in self.details],
             "warnings": list(self.warnings),
         }
@@ -543,6 +564,7 @@ def compute(config, progress: _Progress | None = None, timer: _Timer | None = No
     scenarios = [dict(s) for s in (getattr(config, "scenarios", None) or [{"type": "step", "size": 0.01}])]
     detail_idx, rule = select_detail_points(getattr(config, "detail_points", "all"), positions, loads, points,
                                             mode=getattr(config, "detail_points_mode", None))
+    rule += f" (plots only; the nonlinear verification runs at all {len(points)} grid points)"
 
     prog.stage("Analyse detail points", total=len(detail_idx) * len(controllers))
     details = []
@@ -559,29 +581,16 @@ def compute(config, progress: _Progress | None = None, timer: _Timer | None = No
             details.append(dp)
 
     sensor = sensor_from_config(getattr(config, "sensor", None))
-    prog.stage("Nonlinear verification", total=len(details) * len(controllers) * len(scenarios))
+    prog.stage("Nonlinear verification", total=len(points) * len(controllers) * len(scenarios))
     with timer("nonlinear verification"):
-        for dp in details:
-            p = points[dp.index]
-            for c in controllers:
-                ctrl = scheduled.get(c)
-                if ctrl is None:  # no schedule (reported above): verify the local design instead
-                    ctrl = _local(designs[c], p.grid_index, c).controller
-                for sc in scenarios:
-                    try:
-                        tr = _simulate(plant, ctrl, sc, p, dp.loops.get(c), c, sensor=sensor,
-                                       signal=specs_obj.controlled)
-                        dp.traces.append(tr)
-                    except Exception as exc:
-                        warnings.append(f"point {p.index} {c} {sc.get('type')}: nonlinear run failed "
-                                        f"({type(exc).__name__}: {exc})")
-                    prog.advance()
+        runs = _verify_all(plant, lin, points, details, controllers, designs, scheduled, scenarios, specs_obj,
+                           sensor, warnings, prog)
 
     prog.stage("Local designs, nonlinear step", total=len(points) * len(controllers))
     with timer("local nonlinear checks"):
         _local_checks(plant, lin, designs, points, controllers, warnings, prog)
 
-    warnings += _trace_warnings(details)
+    warnings += _trace_warnings(runs)
     warnings += _spec_warnings(points, controllers)
 
     return RunResult(
@@ -592,7 +601,45 @@ def compute(config, progress: _Progress | None = None, timer: _Timer | None = No
         grid={"positions": positions, "loads": loads}, load_axis=load_axis, specs=spec_rows,
         controllers=controllers, points=points, schedules=schedules, between_points=between,
         details=details, curves=curves, warnings=_dedupe(warnings), timings=dict(timer.times),
-        scenarios=scenarios, detail_rule=rule, linear_grid=lin)
+        scenarios=scenarios, detail_rule=rule, linear_grid=lin, runs=runs)
+
+
+def _verify_all(plant, lin, points, details, controllers, designs, scheduled, scenarios, specs_obj, sensor,
+                warnings, prog) -> list[VerificationRun]:
+    """Run every scenario with every controller at every grid point; keep full traces at the detail points.
+
+    Verification does not depend on ``report.detail_points`` (which decides
+    only what is plotted): a point without plots gets its loop data for the
+    run's horizon and linear prediction, used and then dropped.
+    """
+    by_index = {dp.index: dp for dp in details}
+    runs: list[VerificationRun] = []
+    for p in points:
+        dp = by_index.get(p.index)
+        for c in controllers:
+            ctrl = scheduled.get(c)
+            if ctrl is None:  # no schedule (reported above): verify the local design instead
+                ctrl = _local(designs[c], p.grid_index, c).controller
+            loop = dp.loops.get(c) if dp is not None else _quiet_loop(lin, designs[c], p.grid_index, c, specs_obj)
+            for sc in scenarios:
+                try:
+                    tr = _simulate(plant, ctrl, sc, p, loop, c, sensor=sensor, signal=specs_obj.controlled)
+                    runs.append(VerificationRun(p.index, c, tr.scenario, tr.label, tr.metrics, tr.signal))
+                    if dp is not None:
+                        dp.traces.append(tr)
+                except Exception as exc:
+                    warnings.append(f"point {p.index} {c} {sc.get('type')}: nonlinear run failed "
+                                    f"({type(exc).__name__}: {exc})")
+                prog.advance()
+    return runs
+
+
+def _quiet_loop(lin, grid_design, ij, method, specs) -> LoopData | None:
+    """:func:`_prediction_loop` of a point without plots, or None (the run then uses the 0.3 s default horizon)."""
+    try:
+        return _prediction_loop(lin, grid_design, ij, method, specs)
+    except Exception:  # noqa: BLE001 - a detail point reports this failure; here it only costs the prediction
+        return None
 
 
 def _dedupe(items: list[str]) -> list[str]:
@@ -825,13 +872,12 @@ def _short(idx, n=12):
     return s + (", ..." if len(idx) > n else "")
 
 
-def _trace_warnings(details: list[DetailPoint]) -> list[str]:
+def _trace_warnings(runs: list[VerificationRun]) -> list[str]:
     """Cavitation, saturation, end-stop and solver warnings of the verification runs, one line per controller."""
     out = []
     by_c: dict[str, list] = {}
-    for d in details:
-        for tr in d.traces:
-            by_c.setdefault(tr.controller, []).append((d.index, tr))
+    for tr in runs:
+        by_c.setdefault(tr.controller, []).append((tr.point, tr))
     for c, runs in by_c.items():
         lab = CONTROLLER_LABELS.get(c, c)
         cav = [(i, t) for i, t in runs if t.metrics.get("cavitation")]
@@ -1251,10 +1297,20 @@ def _loop_data(lin, grid_design, ij, method, specs, plant) -> LoopData:
         zeros = zeros[np.isfinite(zeros)]
     except Exception:
         zeros = np.zeros(0, complex)
-    A, B, C, D = an.closed_loop(P, _SS(Ak, Bk, Ck, Dk), n_ref)
-    cl_poles = np.linalg.eigvals(A)
-    t_end = _step_horizon(a)
-    t = np.linspace(0.0, t_end, 400)
+    cl_poles, t, y, yf = _closed_loop_steps(lin, ij, P, (Ak, Bk, Ck, Dk), n_ref, meas, a, specs)
+    gm, pm = _num(a.gain_margin_db), _num(a.phase_margin_deg)
+    wc, w180 = _num(a.crossover_hz), _num(getattr(a, "phase_crossover_hz", None))
+    if w180 is None and gm is not None:
+        w180 = _phase_crossover(f, mag, phase, gm)
+    return LoopData(method, f, mag, phase, gm, pm, wc, w180 if gm is not None else None, gains, roots, poles,
+                    zeros, cl_poles, t, y, yf)
+
+
+def _closed_loop_steps(lin, ij, P, K, n_ref, meas, a, specs):
+    """(closed-loop poles, t, unit reference step, unit F_ext step) of the controlled signal of a local loop."""
+    from . import analysis as an
+    A, B, C, D = an.closed_loop(P, _SS(*K), n_ref)
+    t = np.linspace(0.0, _step_horizon(a), 400)
     ctl = getattr(specs, "controlled", "x_p")
     k = meas.index(ctl) if ctl in meas else 0
     y = _step(A, B[:, :1], C[k:k + 1], D[k:k + 1, :1], t)
@@ -1263,12 +1319,18 @@ def _loop_data(lin, grid_design, ij, method, specs, plant) -> LoopData:
     bf = np.concatenate([lin.B[i, j][:, 1] / np.asarray(lin.scaling.x, float),
                          np.zeros(A.shape[0] - lin.B.shape[-2])])
     yf = _step(A, bf[:, None], C[k:k + 1], np.zeros((1, 1)), t)
-    gm, pm = _num(a.gain_margin_db), _num(a.phase_margin_deg)
-    wc, w180 = _num(a.crossover_hz), _num(getattr(a, "phase_crossover_hz", None))
-    if w180 is None and gm is not None:
-        w180 = _phase_crossover(f, mag, phase, gm)
-    return LoopData(method, f, mag, phase, gm, pm, wc, w180 if gm is not None else None, gains, roots, poles,
-                    zeros, cl_poles, t, y, yf)
+    return np.linalg.eigvals(A), t, y, yf
+
+
+def _prediction_loop(lin, grid_design, ij, method, specs) -> LoopData:
+    """The step part of :func:`_loop_data` only (no Bode, root locus or zeros): what a verification run needs
+    at a point without plots, its horizon and the linear prediction."""
+    d = _local(grid_design, ij, method)
+    n_ref, meas = _controller_io(d, specs)
+    P = _plant_for(lin, ij, meas)
+    cl_poles, t, y, yf = _closed_loop_steps(lin, ij, P, _ctrl_mats(d.system), n_ref, meas, d.analysis, specs)
+    e = np.zeros(0)
+    return LoopData(method, e, e, e, None, None, None, None, e, np.zeros((0, 0)), e, e, cl_poles, t, y, yf)
 
 
 def _phase_crossover(f, mag, phase, gm_db) -> float | None:
