@@ -62,8 +62,25 @@ load:     {{mass: 500 kg}}
   chamber; the load force and the grid's load forces/pressures within what
   the supply can hold at rest (p_T - alpha p_s < p_L < p_s - alpha p_T);
   `design.sample_time` <= 1/(10 f) for a requested bandwidth or crossover f;
-  detail points inside the grid; scenario positions inside the stroke.
-- Warnings (printed by `check`, stored with the results): a sample time that
+  detail points inside the grid; scenario positions inside the stroke; every
+  scenario at most 2,000,000 samples of `design.sample_time` (the simulator's
+  step limit), a scenario without `duration` counted at the time it runs
+  (its `time` plus up to 5 s, `MAX_STEP_HORIZON_S`, for steps and load
+  steps, longer for a step that needs twice its slew time at full valve
+  opening; 0.5 s for ramp, sine, hold and end stop); `valve.edge_factors`
+  leave each chamber an edge and one chamber both its supply and return edge;
+  an actuator whose hydraulic natural frequency is finite and > 0; an axis
+  `{{start, stop, num: 1}}` only with start = stop.
+- Warnings (printed by `check`, stored with the results): a key set in the
+  file that the chosen models do not read, e.g.
+  `fluid.bulk_modulus.a1: 0.3 has no effect with fluid.bulk_modulus.model = constant (only lee reads it)`
+  (bulk-modulus coefficients of other models, power-unit keys of an ideal
+  supply, `compensator_band` of a fixed pump, accumulator keys without an
+  accumulator, `segments`/`friction` of a lumped line, line keys of a line of
+  length 0, `hysteresis_smoothing` without hysteresis, `stribeck_velocity`
+  without static friction, cylinder `friction` and `include_oil_mass` with a
+  motor, `environment.position` without stiffness, `time` of a sine); a ramp
+  cut short by the 0.5 s default duration; a sample time that
   samples the hydraulic resonance fewer than 5 times per period; a valve
   natural frequency below 3 x the requested bandwidth; a bandwidth above a
   third of the lowest hydraulic natural frequency; a valve whose largest
@@ -99,7 +116,8 @@ _NOTES = {
     "power_unit": "`ideal` keeps the supply pressure constant (`supply.pressure`); `fixed_pump` and "
                   "`compensated_pump` make it a state (relief valve, accumulator, node volume); "
                   "`supply.pressure` is then the compensator setting.",
-    "operating_grid": "Each axis is `{{start, stop, num}}` (evenly spaced, `num` >= 1) or a list of increasing "
+    "operating_grid": "Each axis is `{{start, stop, num}}` (evenly spaced, `num` >= 2, or 1 with start = stop) "
+                      "or a list of increasing "
                       "values. `load_pressures` (p_L = p_A - alpha p_B) and `load_forces` are alternatives; "
                       "without either, the grid has one load point (`load.force`).",
     "design": "`loop`: {loops}. `measured`: list of {measured}. `controllers`: list of {controllers}.",
@@ -107,7 +125,8 @@ _NOTES = {
                     "are handed in SI to `servo_design.simulate.make_scenario(type, **values)`.",
     "report": "`formats`: list of {formats}. `detail_points`: `all`, `corners` (the four corners of the "
               "grid), `centre`, `none` or a list of `[i, j]` (position index, load index): the "
-              "points that get the full set of plots.",
+              "points that get the full set of plots. The nonlinear verification runs at every grid "
+              "point whatever `detail_points` says.",
 }
 
 
