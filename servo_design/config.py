@@ -1128,7 +1128,8 @@ def _check_scenario_loop(i: int, s: dict[str, Any], loop: str, motor: bool) -> N
                              f"expected {want} (or load_step, hold)")
 
 
-def scenario_horizon(s: dict[str, Any], v_max: tuple[float, float] = (math.inf, math.inf)) -> tuple[float, str]:
+def scenario_horizon(s: dict[str, Any], v_max: tuple[float, float] = (math.inf, math.inf),
+                     rotary: bool = False) -> tuple[float, str]:
     """Longest time a verification scenario simulates [s], and what sets it.
 
     A given ``duration`` is the horizon. Without one, the workflow
@@ -1136,7 +1137,8 @@ def scenario_horizon(s: dict[str, Any], v_max: tuple[float, float] = (math.inf, 
     step or load step for ``time`` plus the loop's step horizon, at most
     :data:`MAX_STEP_HORIZON_S`, and a position step at least twice its slew
     time at the no-load velocity ``v_max`` (extend, retract); a ramp, sine,
-    hold or end stop for :data:`DEFAULT_SCENARIO_S`.
+    hold or end stop for :data:`DEFAULT_SCENARIO_S`. ``rotary``: a motor
+    (``v_max`` in rad/s).
     """
     if "duration" in s:
         return s["duration"], "its duration"
@@ -1146,7 +1148,8 @@ def scenario_horizon(s: dict[str, Any], v_max: tuple[float, float] = (math.inf, 
         v = v_max[0] if s["size"] >= 0 else v_max[1]
         slew = 2.0 * abs(s["size"]) / v if v > 0 else math.inf
         if slew > MAX_STEP_HORIZON_S:
-            return t0 + slew, f"time + twice the slew time at the no-load velocity {v * 1e3:.4g} mm/s"
+            speed = f"{v:.4g} rad/s" if rotary else f"{v * 1e3:.4g} mm/s"
+            return t0 + slew, f"time + twice the slew time at the no-load velocity {speed}"
         return t0 + MAX_STEP_HORIZON_S, cap
     if s["type"] in ("load_step", "velocity_step", "speed_step", "force_step", "pressure_step"):
         return t0 + MAX_STEP_HORIZON_S, cap
@@ -1169,7 +1172,7 @@ def _check_scenario_samples(i: int, s: dict[str, Any], h: float, fig: dict[str, 
                                  "simulator's step limit)")
     if "duration" in s:
         return
-    t_end, why = scenario_horizon(s, (fig["v_max_extend"], fig["v_max_retract"]))
+    t_end, why = scenario_horizon(s, (fig["v_max_extend"], fig["v_max_retract"]), bool(fig.get("is_motor")))
     p = f"verification.scenarios[{i}].duration"
     if not t_end / h <= MAX_SIM_SAMPLES:
         raise ConfigError(p, f"{p}: not given, so the run lasts up to {t_end:.4g} s ({why}), which is "

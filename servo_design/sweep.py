@@ -437,7 +437,8 @@ def _flat_summary(result) -> dict[str, Any]:
             row[f"{c}.{s['key']}.met"] = bool(s["met"])
     wh = [p.natural_frequency_hz for p in result.points]
     row["omega_h_min_hz"] = float(min(wh)) if wh else None
-    for tr in result.verification_runs:
+    runs = getattr(result, "verification_runs", None)   # every grid point (a RunResult); else the detail traces
+    for tr in runs if runs is not None else [t for d in result.details for t in d.traces]:
         for k in ("overshoot_pct", "settling_time_s", "steady_state_error", "tracking_max", "cavitation",
                   "saturation_time_s"):
             if k in tr.metrics:

@@ -609,8 +609,9 @@ def _verify_all(plant, lin, points, details, controllers, designs, scheduled, sc
     """Run every scenario with every controller at every grid point; keep full traces at the detail points.
 
     Verification does not depend on ``report.detail_points`` (which decides
-    only what is plotted): a point without plots gets its loop data for the
-    run's horizon and linear prediction, used and then dropped.
+    only what is plotted): a point without plots gets only its closed-loop
+    step data (:func:`_prediction_loop`) for the run's horizon and linear
+    prediction, and keeps the run's metrics, not its trace.
     """
     by_index = {dp.index: dp for dp in details}
     runs: list[VerificationRun] = []
@@ -872,11 +873,11 @@ def _short(idx, n=12):
     return s + (", ..." if len(idx) > n else "")
 
 
-def _trace_warnings(runs: list[VerificationRun]) -> list[str]:
+def _trace_warnings(verification: list[VerificationRun]) -> list[str]:
     """Cavitation, saturation, end-stop and solver warnings of the verification runs, one line per controller."""
     out = []
     by_c: dict[str, list] = {}
-    for tr in runs:
+    for tr in verification:
         by_c.setdefault(tr.controller, []).append((tr.point, tr))
     for c, runs in by_c.items():
         lab = CONTROLLER_LABELS.get(c, c)

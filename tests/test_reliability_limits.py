@@ -391,3 +391,14 @@ def test_resume_recomputes_corrupt_or_mismatched_task_files(jobs):
     assert [row["index"] for row in doc["rows"]] == [0, 1, 2, 3, 4]
     assert doc["rows"] == first                  # recomputed exactly
     assert sum("the task is recomputed" in w for w in doc["warnings"]) == 4
+
+
+def test_implied_duration_constants_match_the_simulator_and_workflow():
+    # the config layer counts an implied duration with the same figures the run uses
+    import dataclasses
+
+    from servo_design import config, workflow
+    from servo_design.sim.scenarios import Scenario
+    (dur,) = [f.default for f in dataclasses.fields(Scenario) if f.name == "duration"]
+    assert config.DEFAULT_SCENARIO_S == dur
+    assert workflow.MAX_STEP_HORIZON_S is config.MAX_STEP_HORIZON_S
