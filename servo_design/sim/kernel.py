@@ -150,15 +150,114 @@ def _solve(W, piv, B, row):
         B[row, i] = s / W[i, i]
 
 
+# --- the six-state plant: a structured factorization of W = I - h d J --------------------------
+# J has the pattern of JAC_INDEX: rows 0..3 (x_p, v_p, p_A, p_B) couple among themselves and to
+# x_v (column 4) only; the spool rows 4, 5 depend on x_v, v_v alone. W is block upper triangular,
+# [[H, C], [0, S]] with H 4x4 (H[0, 2] = H[0, 3] = 0) and S 2x2, so W y = b is solved as
+# S y_s = b_s, then H y_h = b_h - C y_s. Both blocks are eliminated without pivoting: W is the
+# identity plus h d times the plant operator, whose pivots (dimensionless) stay near 1 or above for
+# the steps the error control takes; a pivot below PIVOT_MIN (or not finite) hands the matrix to
+# the general pivoted _lu instead.
+PIVOT_MIN = 1e-2
+_CORE_PATTERN = {(0, 1), (1, 0), (1, 1), (1, 2), (1, 3), (2, 0), (2, 1), (2, 2), (2, 3), (2, 4),
+                 (3, 0), (3, 1), (3, 2), (3, 3), (3, 4), (4, 5), (5, 4), (5, 5)}
+assert {(int(i), int(j)) for i, j in zip(_JR[:18], _JC[:18])} <= _CORE_PATTERN, \
+    "plant_jacobian_entries left the pattern _lu6 assumes: update _lu6/_solve6"
+
+
+@njit(cache=True, error_model="numpy")
+def _lu6(W, F):
+    """Structured factorization of the six-state W (see above) into F (14,); True if usable.
+
+    W is left unchanged. F holds H = L U with L unit lower (l10, l20, l30, l21, l31, l32), the
+    reciprocal pivots of U (1/u00, 1/u11, 1/u22, 1/u33) and u23 (U's other off-diagonal entries
+    are W's: w01, w12, w13); and S = [[1, 0], [l54, 1]] [[w44, w45], [0, u55]] (l54, 1/u55, 1/w44).
+    """
+    w00 = W[0, 0]
+    w44 = W[4, 4]
+    if not (abs(w00) >= PIVOT_MIN and abs(w44) >= PIVOT_MIN):
+        return False
+    # spool block
+    l54 = W[5, 4] / w44
+    u55 = W[5, 5] - l54 * W[4, 5]
+    # hydraulic block: column 0 (row 0 is [w00, w01, 0, 0])
+    w01 = W[0, 1]
+    l10 = W[1, 0] / w00
+    l20 = W[2, 0] / w00
+    l30 = W[3, 0] / w00
+    u11 = W[1, 1] - l10 * w01
+    a21 = W[2, 1] - l20 * w01
+    a31 = W[3, 1] - l30 * w01
+    if not (abs(u55) >= PIVOT_MIN and abs(u11) >= PIVOT_MIN):
+        return False
+    # column 1
+    l21 = a21 / u11
+    l31 = a31 / u11
+    u12 = W[1, 2]
+    u13 = W[1, 3]
+    u22 = W[2, 2] - l21 * u12
+    u23 = W[2, 3] - l21 * u13
+    a32 = W[3, 2] - l31 * u12
+    a33 = W[3, 3] - l31 * u13
+    if not abs(u22) >= PIVOT_MIN:
+        return False
+    # column 2
+    l32 = a32 / u22
+    u33 = a33 - l32 * u23
+    if not abs(u33) >= PIVOT_MIN:
+        return False
+    F[0] = l10
+    F[1] = l20
+    F[2] = l30
+    F[3] = l21
+    F[4] = l31
+    F[5] = l32
+    F[6] = 1.0 / w00
+    F[7] = 1.0 / u11
+    F[8] = 1.0 / u22
+    F[9] = 1.0 / u33
+    F[10] = l54
+    F[11] = 1.0 / u55
+    F[12] = 1.0 / w44
+    F[13] = u23
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def _solve6(W, F, B, row):
+    """Solve W x = B[row] in place with the factors of :func:`_lu6`."""
+    b0 = B[row, 0]
+    b1 = B[row, 1]
+    b4 = B[row, 4]
+    y5 = (B[row, 5] - F[10] * b4) * F[11]
+    y4 = (b4 - W[4, 5] * y5) * F[12]
+    c2 = B[row, 2] - W[2, 4] * y4
+    c3 = B[row, 3] - W[3, 4] * y4
+    z1 = b1 - F[0] * b0
+    z2 = c2 - F[1] * b0 - F[3] * z1
+    z3 = c3 - F[2] * b0 - F[4] * z1 - F[5] * z2
+    y3 = z3 * F[9]
+    y2 = (z2 - F[13] * y3) * F[8]
+    y1 = (z1 - W[1, 2] * y2 - W[1, 3] * y3) * F[7]
+    y0 = (b0 - W[0, 1] * y1) * F[6]
+    B[row, 0] = y0
+    B[row, 1] = y1
+    B[row, 2] = y2
+    B[row, 3] = y3
+    B[row, 4] = y4
+    B[row, 5] = y5
+
+
 @njit(cache=True, error_model="numpy")
 def new_workspace(n):
     """Work arrays of :func:`integrate_interval` for ``n`` states.
 
-    (vectors (8, n), J, W (n, n), pivots, state) with state = [age of J in
-    accepted steps (-1: none), step size of the current factorization of W].
+    (vectors (8, n), J, W (n, n), pivots, state, F (14,)) with state = [age of J in
+    accepted steps (-1: none), step size of the current factorization of W, 1 if that
+    factorization is the structured one of :func:`_lu6` (in F), 0 if the pivoted :func:`_lu`].
     """
     return (np.zeros((8, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros(n, dtype=np.int64),
-            np.array([-1.0, 0.0]))
+            np.array([-1.0, 0.0, 0.0]), np.zeros(14))
 
 
 @njit(cache=True, error_model="numpy")
@@ -198,7 +297,8 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
         Time reached [s].
     """
     n = x.shape[0]
-    V, J, W, piv, st = ws
+    V, J, W, piv, st, F = ws
+    core = n == 6 and th.shape[0] <= N_THETA      # the six-state plant: structured W (_lu6)
     # rows of V: F0, F1, F2, k1, k2, k3, y1, yn (2-D indexing: no array views in the hot loop)
     t = t0
     if not f0_valid:
@@ -226,26 +326,41 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
                 for j in range(n):
                     W[i, j] = -hd * J[i, j]
                 W[i, i] += 1.0
-            ok = _lu(W, piv)
+            ok = False
+            if core and _lu6(W, F):
+                ok = True
+                st[2] = 1.0
+            else:
+                ok = _lu(W, piv)
+                st[2] = 0.0
             st[1] = h if ok else 0.0
         err = np.inf
         if ok:
             for i in range(n):
                 V[3, i] = V[0, i]
-            _solve(W, piv, V, 3)
+            if st[2] == 1.0:
+                _solve6(W, F, V, 3)
+            else:
+                _solve(W, piv, V, 3)
             for i in range(n):
                 V[6, i] = x[i] + 0.5 * h * V[3, i]
             _rhs_rows(V, 6, 1, u, f, th)
             for i in range(n):
                 V[4, i] = V[1, i] - V[3, i]
-            _solve(W, piv, V, 4)
+            if st[2] == 1.0:
+                _solve6(W, F, V, 4)
+            else:
+                _solve(W, piv, V, 4)
             for i in range(n):
                 V[4, i] += V[3, i]
                 V[7, i] = x[i] + h * V[4, i]
             _rhs_rows(V, 7, 2, u, f, th)
             for i in range(n):
                 V[5, i] = V[2, i] - _E32 * (V[4, i] - V[1, i]) - 2.0 * (V[3, i] - V[0, i])
-            _solve(W, piv, V, 5)
+            if st[2] == 1.0:
+                _solve6(W, F, V, 5)
+            else:
+                _solve(W, piv, V, 5)
             stats[2] += 2
             err = 0.0
             for i in range(n):
@@ -469,7 +584,8 @@ def _dependency_sources():
 
 def _key_caches_on_dependencies() -> str:
     fp = _source_fingerprint(_dependency_sources())
-    for fn in (rhs_into, _rhs_rows, jac_into, _jac_forward, _lu, _solve, new_workspace, integrate_interval, measure,
+    for fn in (rhs_into, _rhs_rows, jac_into, _jac_forward, _lu, _solve, _lu6, _solve6, new_workspace,
+               integrate_interval, measure,
                _axis_position, controller_step, filter_scheduling, run_closed_loop):
         cache = getattr(fn, "_cache", None)
         try:
