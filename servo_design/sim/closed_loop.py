@@ -85,6 +85,8 @@ def default_atol(plant: HydraulicServoPlant, rtol: float) -> np.ndarray:
     core = np.array([1e-3, 1e-2, 1e5, 1e5, 1e-2, 1e-2 * plant.theta[_W_V]])
     if plant.is_motor:
         core[:2] = 1e-2, 1e-1          # 0.01 rad, 0.1 rad/s
+    if plant.n_states == 6:
+        return rtol * core
     # extension states: 1 bar for pressures, 1e-3 of the reference flow for line flows
     sc = np.asarray(plant.state_scales, float)[6:]
     ext = [1e-3 * s if name.startswith("q_") else 1e5 for name, s in zip(plant.state_names[6:], sc)]
@@ -118,6 +120,9 @@ def rest_state(plant: HydraulicServoPlant, x_p: float, force: float = 0.0, itera
     return x, float(np.asarray(op.u, float).reshape(2)[0]), bool(np.all(op.converged))
 
 
+_NO_AXES, _NO_OFF, _NO_IDX = np.zeros(0), np.zeros(1, np.int64), np.zeros(0, np.int64)
+
+
 def _pack_controller(controller: DiscreteController):
     """Controller tables as the kernel expects them (see :func:`kernel.controller_step`)."""
     nz = controller.n_states
@@ -139,14 +144,20 @@ def _pack_controller(controller: DiscreteController):
     S[..., :nz, nz:] = controller.Bd
     S[..., nz, :nz] = np.asarray(controller.Cd)[..., 0, :]
     S[..., nz, nz:] = np.asarray(controller.Dd)[..., 0, :]
-    S = np.ascontiguousarray(S.reshape((-1, nz + 1, nz + nw)), dtype=float)
-    axes = (np.concatenate([np.asarray(a, float) for a in controller.schedule_grid]) if d else np.zeros(0))
-    axis_off = np.concatenate([[0], np.cumsum(grid)]).astype(np.int64) if d else np.zeros(1, np.int64)
-    strides = np.array([int(np.prod(grid[j + 1:])) for j in range(d)], dtype=np.int64)
-    sched_idx = np.array([SIGNALS.index(s) for s in controller.schedule], dtype=np.int64)
+    S = S.reshape((-1, nz + 1, nz + nw))          # (a fresh C-contiguous float array: a view of it)
+    if d:
+        axes = np.concatenate([np.asarray(a, float) for a in controller.schedule_grid])
+        axis_off = np.concatenate([[0], np.cumsum(grid)]).astype(np.int64)
+        strides = np.array([int(np.prod(grid[j + 1:])) for j in range(d)], dtype=np.int64)
+        sched_idx = np.array([SIGNALS.index(s) for s in controller.schedule], dtype=np.int64)
+    else:
+        axes, axis_off, strides, sched_idx = _NO_AXES, _NO_OFF, _NO_IDX, _NO_IDX
     in_idx = np.array([SIGNALS.index(s) for s in controller.inputs], dtype=np.int64)
     aw = np.zeros(nz) if controller.Aw is None else np.asarray(controller.Aw, float).reshape(nz)
     return S, axes, axis_off, strides, sched_idx, in_idx, aw
+
+
+_IDEAL_SENSOR = Sensor().arrays()
 
 
 def simulate(plant: HydraulicServoPlant, controller: DiscreteController, scenario: Scenario, *,
@@ -211,20 +222,24 @@ def simulate(plant: HydraulicServoPlant, controller: DiscreteController, scenari
         x0, _, conv = rest_state(plant, x_start, float(fext[0]))
         if not conv:
             warnings.append("rest-state trim did not converge; starting from the symmetric-valve guess")
-    x0 = np.asarray(x0, float).ravel().copy()
-    if x0.size != n_x or not np.all(np.isfinite(x0)):
+    x0 = np.array(x0, float).ravel()
+    if x0.size != n_x or not np.isfinite(x0).all():
         raise ValueError(f"x0 = {x0!r}: expected {n_x} finite values")
     if atol is None:
-        atol = default_atol(plant, rtol)
-    atol = np.broadcast_to(np.asarray(atol, float), (n_x,)).copy()
-    if np.any(~(atol > 0)):
-        raise ValueError(f"atol = {atol!r}: expected > 0 for every state")
-    sensor = sensor or Sensor()
-    gain, std, quant = sensor.arrays()
-    if np.any(std > 0):     # noise pre-drawn per sample: reproducible whatever the integrator does
-        noise = np.random.default_rng(seed).standard_normal((t.size, len(SIGNALS))) * std
+        atol = default_atol(plant, rtol)          # (a fresh array, positive for rtol > 0)
     else:
+        atol = np.broadcast_to(np.asarray(atol, float), (n_x,)).copy()
+        if not (atol > 0).all():
+            raise ValueError(f"atol = {atol!r}: expected > 0 for every state")
+    if sensor is None:
+        gain, std, quant = _IDEAL_SENSOR
         noise = np.zeros((t.size, len(SIGNALS)))
+    else:
+        gain, std, quant = sensor.arrays()
+        if (std > 0).any():     # noise pre-drawn per sample: reproducible whatever the integrator does
+            noise = np.random.default_rng(seed).standard_normal((t.size, len(SIGNALS))) * std
+        else:
+            noise = np.zeros((t.size, len(SIGNALS)))
     pack = _pack_controller(controller)
     z0 = (np.zeros(controller.n_states) if controller.z0 is None
           else np.asarray(controller.z0, float).reshape(controller.n_states).copy())
@@ -262,13 +277,16 @@ def simulate(plant: HydraulicServoPlant, controller: DiscreteController, scenari
     res = SimulationResult(t=t[sl], x=xr, u_cmd=U_cmd[sl], u=U_sat[sl], r=r[sl], r_dot=rdot[sl],
                            F_ext=fext[sl], warnings=warnings, info=info, theta=th)
     # the flags of the metrics, cheaply (the full metrics are computed on demand)
-    if not plant.is_motor and (np.any(xr[:, 0] < 0.0) or np.any(xr[:, 0] > stroke)):
-        warnings.append("piston reached an end stop")
+    if not info["is_motor"]:
+        xp = xr[:, 0]
+        if xp.min() < 0.0 or xp.max() > stroke:
+            warnings.append("piston reached an end stop")
     # the plant stops an emptied chamber at the vapour pressure (bulk modulus collapsing over the cavitation
     # band above it), so "below the vapour pressure" never happens: entering the band is the flag
-    if np.min(xr[:, 2:4]) + P_ATM < plant.fluid.vapour_pressure + info["cavitation_width"]:
+    if xr[:, 2:4].min() + P_ATM < info["vapour_pressure"] + info["cavitation_width"]:
         warnings.append("a chamber pressure reached the vapour pressure (cavitation)")
-    sat = float(np.mean(np.abs(res.u_cmd[:-1]) > controller.u_limit * (1.0 + 1e-12))) if n_rec > 1 else 0.0
+    sat = (np.count_nonzero(np.abs(res.u_cmd[:-1]) > info["u_limit"] * (1.0 + 1e-12)) / (n_rec - 1)
+           if n_rec > 1 else 0.0)
     if sat > 0.5:
         warnings.append(f"valve command saturated {100 * sat:.0f} % of the time")
     return res
