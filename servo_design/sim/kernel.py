@@ -443,6 +443,15 @@ def controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_of
     -------
     (u_cmd, u_sat) : (float, float)
     """
+    d = sched_idx.shape[0]
+    return _controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_off, u_lim, aw, M,
+                            np.zeros(d, dtype=np.int64), np.zeros(d), np.zeros(z.shape[0]))
+
+
+@njit(cache=True, error_model="numpy")
+def _controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_off, u_lim, aw, M, ipos, tpos,
+                     zn):
+    """:func:`controller_step` with its work arrays given (ipos, tpos (d,), zn (nz,)): no allocation."""
     nz = z.shape[0]
     nw = in_idx.shape[0]
     d = sched_idx.shape[0]
@@ -452,8 +461,9 @@ def controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_of
             for j in range(nc):
                 M[i, j] = S[0, i, j]
     else:
-        ipos = np.zeros(d, dtype=np.int64)
-        tpos = np.zeros(d)
+        for j in range(d):
+            ipos[j] = 0
+            tpos[j] = 0.0
         for j in range(d):
             na = axis_off[j + 1] - axis_off[j]
             if na > 1:
@@ -484,7 +494,6 @@ def controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_of
         u += M[nz, nz + j] * meas[in_idx[j]]
     us = min(max(u, -u_lim), u_lim)
     if nz > 0:
-        zn = np.zeros(nz)
         for i in range(nz):
             acc = aw[i] * (us - u)
             for j in range(nz):
@@ -526,6 +535,9 @@ def run_closed_loop(th, x0, t, r, rdot, fext, z0, S, axes, axis_off, strides, sc
     alpha = th[A_B] / th[A_A]
     meas = np.empty(N_SIGNALS)
     M = np.empty(S.shape[1:])
+    ipos = np.zeros(sched_idx.shape[0], dtype=np.int64)
+    tpos = np.zeros(sched_idx.shape[0])
+    zn = np.zeros(z.shape[0])
     ws = new_workspace(x.shape[0])
     pf = np.zeros(1)
     h = h0
@@ -539,7 +551,8 @@ def run_closed_loop(th, x0, t, r, rdot, fext, z0, S, axes, axis_off, strides, sc
             X[k, i] = x[i]
         measure(x, r[k], rdot[k], alpha, gain, noise[k], quant, meas, th)
         filter_scheduling(meas, pf, sched_a, k == 0)
-        uc, us = controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_off, u_lim, aw, M)
+        uc, us = _controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_off, u_lim, aw, M,
+                                  ipos, tpos, zn)
         U_cmd[k] = uc
         U_sat[k] = us
         if k == n - 1:
@@ -586,7 +599,7 @@ def _key_caches_on_dependencies() -> str:
     fp = _source_fingerprint(_dependency_sources())
     for fn in (rhs_into, _rhs_rows, jac_into, _jac_forward, _lu, _solve, _lu6, _solve6, new_workspace,
                integrate_interval, measure,
-               _axis_position, controller_step, filter_scheduling, run_closed_loop):
+               _axis_position, controller_step, _controller_step, filter_scheduling, run_closed_loop):
         cache = getattr(fn, "_cache", None)
         try:
             orig = cache._index_key
