@@ -13,7 +13,10 @@ Kp = 30 /m, valve command saturated at |u| <= 1), simulated three ways:
   controller with the continuous plant;
 * a tight-tolerance reference of *our* sampled loop (SciPy Radau, rtol 1e-10).
 
-Prints wall times, the speed ratio, our real-time factor, and the agreements:
+Prints wall times, the speed ratio, our real-time factor end to end through
+``simulate()`` (best and median wall time of the repeats, and the median CPU
+time per simulated second, which a busy machine disturbs less), the split
+between the compiled kernel and the Python around it, and the agreements:
 ours vs the reference (same sampled model: final position within 1 um), and
 ours vs python-control (different controller timing: continuous vs 1 ms ZOH,
 so they differ by a fraction of the step; the run with a 0.1 ms sample time
@@ -57,6 +60,17 @@ def ct_closed_loop(plant):
                            inplist=["ctrl.r", "plant.F_ext"], outlist=["plant.x_p"], name="closed_loop")
 
 
+def timings(fn, repeat: int):
+    """(wall times, CPU times) [s] of ``repeat`` calls of ``fn``, and the last result."""
+    wall, cpu, out = [], [], None
+    for _ in range(repeat):
+        t0, c0 = time.perf_counter(), time.process_time()
+        out = fn()
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return np.array(wall), np.array(cpu), out
+
+
 def best_time(fn, repeat: int, clock=time.perf_counter):
     best, out = np.inf, None
     for _ in range(repeat):
@@ -79,9 +93,15 @@ def run(duration: float = 1.0, repeat: int = 20, reference: bool = True) -> dict
     t0 = time.perf_counter()
     simulate(plant, p_controller(TS), scen, x0=x0)                    # compile or load the numba cache
     t_compile = time.perf_counter() - t0
-    t_ours, ours = best_time(lambda: simulate(plant, p_controller(TS), scen, x0=x0), repeat)
-    t_kernel = min(simulate(plant, p_controller(TS), scen, x0=x0).info["wall_time_s"] for _ in range(repeat))
-    t_ours_cpu, _ = best_time(lambda: simulate(plant, p_controller(TS), scen, x0=x0), repeat, time.process_time)
+    kernel = []
+
+    def ours_run():
+        res = simulate(plant, p_controller(TS), scen, x0=x0)
+        kernel.append(res.info["wall_time_s"])
+        return res
+    walls, cpus, ours = timings(ours_run, repeat)
+    kernel = np.array(kernel)
+    t_ours, t_kernel, t_ours_cpu = float(walls.min()), float(kernel.min()), float(cpus.min())
     fast = simulate(plant, p_controller(TS / 10), scen, x0=x0)
     loose = dict(rtol=1e-2)
     t_loose, ours_loose = best_time(lambda: simulate(plant, p_controller(TS), scen, x0=x0, **loose), repeat)
@@ -95,10 +115,15 @@ def run(duration: float = 1.0, repeat: int = 20, reference: bool = True) -> dict
     t_ct_cpu, _ = best_time(lambda: ct.input_output_response(cl, T, U, X0=x0), 1, time.process_time)
     x_ct = np.asarray(resp.outputs).reshape(-1)
 
-    out = {"duration_s": duration, "compile_or_cache_s": t_compile, "ours_s": t_ours, "ours_kernel_s": t_kernel,
+    out = {"duration_s": duration, "repeat": repeat, "compile_or_cache_s": t_compile, "ours_s": t_ours, "ours_kernel_s": t_kernel,
            "ct_s": t_ct, "ratio": t_ct / t_ours, "realtime_factor": duration / t_ours,
            "ours_cpu_s": t_ours_cpu, "ct_cpu_s": t_ct_cpu, "ratio_cpu": t_ct_cpu / max(t_ours_cpu, 1e-9),
            "realtime_factor_cpu": duration / max(t_ours_cpu, 1e-9),
+           "ours_median_s": float(np.median(walls)), "ours_cpu_median_s": float(np.median(cpus)),
+           "kernel_median_s": float(np.median(kernel)), "python_median_s": float(np.median(walls - kernel)),
+           "realtime_factor_median": duration / float(np.median(walls)),
+           "realtime_factor_cpu_median": duration / max(float(np.median(cpus)), 1e-9),
+           "ratio_cpu_median": t_ct_cpu / max(float(np.median(cpus)), 1e-9),
            "steps": ours.info["n_steps"], "rejected": ours.info["n_rejected"],
            "loose_s": t_loose, "loose_realtime_factor": duration / t_loose, "exactjac_s": t_exactjac,
            "ct_max_rel_step": float(np.max(np.abs(ours.x[:, 0] - x_ct)) / STEP),
@@ -125,10 +150,16 @@ def report(r: dict) -> None:
     print(f"  ours, rtol 1e-2                  {r['loose_s'] * 1e3:9.3f} ms  (real-time factor "
           f"{r['loose_realtime_factor']:.0f} x)")
     print(f"  control.input_output_response    {r['ct_s'] * 1e3:9.3f} ms")
-    print(f"  ratio ct / ours                  {r['ratio']:9.1f} x   (target >= 100)")
-    print(f"  real-time factor                 {r['realtime_factor']:9.1f} x   (target >= 1000)")
-    print(f"  CPU time (process_time) ours / ct {r['ours_cpu_s'] * 1e3:8.3f} / {r['ct_cpu_s'] * 1e3:.1f} ms: ratio "
-          f"{r['ratio_cpu']:.0f} x, real-time factor {r['realtime_factor_cpu']:.0f} x (less sensitive to a busy machine)")
+    print(f"  ratio ct / ours                  {r['ratio']:9.1f} x   (target >= 100; best wall times)")
+    print(f"  real-time factor                 {r['realtime_factor']:9.1f} x   (target >= 1000; end to end "
+          "through simulate(), best wall time)")
+    print(f"    median of {r['repeat']} runs: wall {r['ours_median_s'] * 1e3:.3f} ms per {r['duration_s']:g} s "
+          f"simulated (real-time factor {r['realtime_factor_median']:.0f} x), of which kernel "
+          f"{r['kernel_median_s'] * 1e3:.3f} ms and Python around it {r['python_median_s'] * 1e3:.3f} ms")
+    print(f"    CPU time (process_time) per {r['duration_s']:g} s simulated: median {r['ours_cpu_median_s'] * 1e3:.3f} ms "
+          f"(real-time factor {r['realtime_factor_cpu_median']:.0f} x), best {r['ours_cpu_s'] * 1e3:.3f} ms "
+          f"({r['realtime_factor_cpu']:.0f} x); ct {r['ct_cpu_s'] * 1e3:.1f} ms: ratio {r['ratio_cpu_median']:.0f} x "
+          "(CPU time is less sensitive to a busy machine)")
     if "ref_s" in r:
         print(f"  tight reference (Radau 1e-10)    {r['ref_s']:9.3f} s")
         print(f"  final position vs reference      {r['final_vs_ref_m'] * 1e6:9.4f} um  (tol "

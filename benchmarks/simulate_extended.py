@@ -60,7 +60,8 @@ def run(duration: float = 0.3, repeat: int = 5) -> dict:
         scen = StepScenario(duration=duration, start=base.X_START, size=base.STEP, t_step=0.0)
         x0, _, _ = rest_state(plant, base.X_START)
         simulate(plant, base.p_controller(base.TS), scen, x0=x0)          # compile / load the cache
-        t_ours, ours = base.best_time(lambda: simulate(plant, base.p_controller(base.TS), scen, x0=x0), repeat)
+        walls, cpus, ours = base.timings(lambda: simulate(plant, base.p_controller(base.TS), scen, x0=x0), repeat)
+        t_ours = float(walls.min())
         cl = base.ct_closed_loop(plant)
         T = ours.t
         U = np.vstack([np.full(T.size, base.X_START + base.STEP), np.zeros(T.size)])
@@ -68,6 +69,9 @@ def run(duration: float = 0.3, repeat: int = 5) -> dict:
         x_ct = np.asarray(resp.outputs).reshape(-1)
         out[name] = {"states": plant.n_states, "duration_s": duration, "ours_s": t_ours, "ct_s": t_ct,
                      "ratio": t_ct / t_ours, "realtime_factor": duration / t_ours,
+                     "ours_cpu_median_s": float(np.median(cpus)),
+                     "realtime_factor_median": duration / float(np.median(walls)),
+                     "realtime_factor_cpu_median": duration / max(float(np.median(cpus)), 1e-9),
                      "steps": ours.info["n_steps"], "rhs": ours.info["n_rhs"],
                      "ct_max_rel_step": float(np.max(np.abs(ours.x[:, 0] - x_ct)) / base.STEP),
                      "moved_rel_step": float((ours.x[-1, 0] - base.X_START) / base.STEP)}
@@ -81,7 +85,9 @@ def report(r: dict) -> None:
               f"({m['steps']} steps, {m['rhs']} rhs)")
         print(f"  control.input_output_response (RK45)        {m['ct_s'] * 1e3:9.1f} ms")
         print(f"  ratio ct / ours                             {m['ratio']:9.1f} x")
-        print(f"  real-time factor (ours)                     {m['realtime_factor']:9.1f} x")
+        print(f"  real-time factor (ours, end to end)         {m['realtime_factor']:9.1f} x   (best wall time; "
+              f"median {m['realtime_factor_median']:.0f} x, CPU time median {m['realtime_factor_cpu_median']:.0f} x: "
+              f"{m['ours_cpu_median_s'] / m['duration_s'] * 1e3:.2f} ms CPU per simulated second)")
         print(f"  max |x_ours - x_ct| / step                  {m['ct_max_rel_step']:9.3f}  "
               f"(continuous vs 1 ms ZOH P controller; tolerance {TOL_CT_REL_STEP})")
 

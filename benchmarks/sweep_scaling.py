@@ -2,8 +2,8 @@
 
 Prints tasks per second, the parallel efficiency from 1 to 2 workers, and the
 time of one Monte-Carlo sample (fixed-design check over the grid plus the
-nonlinear scenarios). Target (issue 7): >= 80 % efficiency on this 2-core
-machine; one sample <= 20 ms.
+nonlinear scenarios: median wall and CPU time over the first samples, in process).
+Targets: >= 80 % efficiency on this 2-core machine (issue 7); one sample <= 10 ms (issue 15).
 
     python benchmarks/sweep_scaling.py [--samples N] [--config PATH]
 """
@@ -48,14 +48,18 @@ def main(argv=None) -> None:
     nominal = nominal_design(parse_config(copy.deepcopy(base)))
     t_design = time.perf_counter() - t
     evaluate_mc_sample(variants[0], nominal)                 # warm up (numba cache, imports)
-    t = time.perf_counter()
-    for v in variants[:5]:
+    walls, cpus = [], []
+    for v in variants[:10]:
+        t, c = time.perf_counter(), time.process_time()
         evaluate_mc_sample(v, nominal)
-    t_one = (time.perf_counter() - t) / 5
+        walls.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
+    t_one, c_one = sorted(walls)[len(walls) // 2], sorted(cpus)[len(cpus) // 2]
     print(f"Monte-Carlo sweep, {len(variants)} samples, grid {len(base['operating_grid']['positions'])} x "
           f"{len(base['operating_grid']['load_pressures'])}, controllers {base['design']['controllers']}")
     print(f"  nominal design (once)              {t_design * 1e3:8.1f} ms")
-    print(f"  one sample, in process             {t_one * 1e3:8.1f} ms   (target <= 20 ms)")
+    print(f"  one sample, in process             {t_one * 1e3:8.1f} ms   (target <= 10 ms; median wall time of "
+          f"{len(walls)}; CPU time {c_one * 1e3:.1f} ms)")
     rates = {}
     ref = None
     for label, kw in (("serial", {"executor": "serial"}),

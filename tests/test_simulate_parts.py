@@ -235,3 +235,49 @@ def test_numba_cache_keys_carry_the_plant_source_fingerprint(tmp_path):
     key = k.rhs_into._cache._index_key(k.rhs_into.signatures[0] if k.rhs_into.signatures else (),
                                         k.rhs_into.targetctx.codegen())
     assert key[-1] == k.DEPENDENCY_FINGERPRINT
+
+
+def test_structured_factorization_of_the_six_state_w():
+    """_lu6/_solve6 (block-triangular W = I - h d J, no pivoting) solve W y = b as accurately as
+    a dense solver, over the plant's states and step sizes up to the sample time, and leave W as
+    it was (the pivoted _lu falls back on it)."""
+    plant = HydraulicServoPlant()
+    rng = np.random.default_rng(5)
+    J, F = np.empty((6, 6)), np.zeros(14)
+    for _ in range(50):
+        x = np.array([rng.uniform(0, 0.5), rng.normal(0, 0.1), rng.uniform(1e6, 2e7), rng.uniform(1e6, 2e7),
+                      rng.uniform(-1, 1), rng.normal(0, 10)])
+        k.jac_into(x, rng.uniform(-1, 1), rng.normal(0, 1e4), plant.theta, J)
+        W = np.eye(6) - 10 ** rng.uniform(-7, -3) * k._D * J
+        W0 = W.copy()
+        assert k._lu6(W, F)
+        np.testing.assert_array_equal(W, W0)
+        B = rng.normal(size=(8, 6)) * np.array([1e-3, 1e-2, 1e5, 1e5, 1e-2, 10.0])
+        b = B[2].copy()
+        y = np.linalg.solve(W0, b)
+        k._solve6(W, F, B, 2)
+        np.testing.assert_allclose(B[2], y, rtol=1e-7, atol=0)
+        # backward stable: the residual is at rounding level of |W| |y| in every row
+        assert np.all(np.abs(W0 @ B[2] - b) <= 1e-14 * (np.abs(W0) @ np.abs(B[2]) + np.abs(b)))
+    W = np.eye(6)
+    W[1, 1] = 1e-3                      # a small pivot: not usable, the pivoted LU takes over
+    assert not k._lu6(W, F)
+
+
+def test_grouped_jacobian_of_an_extended_plant_equals_the_column_by_column_one():
+    from servo_design.components import Line
+    from servo_design.plant import Lines
+    plant = HydraulicServoPlant(lines=Lines(a=Line(length=6.0, diameter=0.012), b=Line(length=6.0, diameter=0.012)))
+    from servo_design.sim.closed_loop import rest_state
+    x0, u0, _ = rest_state(plant, 0.25)
+    grp, cols = k.jacobian_groups(x0, u0, 0.0, plant.theta)
+    n = plant.n_states
+    assert cols.shape[0] < n // 3                      # the lines' chains need few groups
+    rng = np.random.default_rng(3)
+    J1, J2 = np.empty((n, n)), np.empty((n, n))
+    for _ in range(5):
+        x = x0 + 0.05 * np.asarray(plant.state_scales) * rng.standard_normal(n)
+        u = rng.uniform(-1, 1)
+        k._jac_forward(x, u, 0.0, plant.theta, J1)
+        k._jac_grouped(x, u, 0.0, plant.theta, J2, grp, cols)
+        np.testing.assert_allclose(J2, J1, rtol=1e-9, atol=1e-12 * np.abs(J1).max())

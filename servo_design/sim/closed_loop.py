@@ -121,6 +121,18 @@ def rest_state(plant: HydraulicServoPlant, x_p: float, force: float = 0.0, itera
 
 
 _NO_AXES, _NO_OFF, _NO_IDX = np.zeros(0), np.zeros(1, np.int64), np.zeros(0, np.int64)
+_NO_COLS = np.zeros((0, 0), np.int64)
+_GROUPS: dict = {}
+
+
+def _jacobian_groups(plant: HydraulicServoPlant, x0, force: float):
+    """Column groups of an extended plant's Jacobian (kernel.jacobian_groups), kept per plant."""
+    key = plant.theta.tobytes()
+    if key not in _GROUPS:
+        if len(_GROUPS) > 64:
+            _GROUPS.clear()
+        _GROUPS[key] = _k.jacobian_groups(x0, 0.0, force, plant.theta)
+    return _GROUPS[key]
 
 
 def _pack_controller(controller: DiscreteController):
@@ -252,8 +264,9 @@ def simulate(plant: HydraulicServoPlant, controller: DiscreteController, scenari
     tau = float(getattr(controller, "schedule_tau", 0.0) or 0.0)
     sched_a = ts / (tau + ts) if tau > 0 else 1.0
     if method == "rosenbrock":
+        grp, cols = _jacobian_groups(plant, x0, float(fext[0])) if n_x > 6 else (_NO_IDX, _NO_COLS)
         n_rec, status, t_fail = _k.run_closed_loop(*args, float(rtol), atol, min(ts, 1e-5), int(max_steps),
-                                                   int(jac_max_age), X, U_cmd, U_sat, stats, sched_a)
+                                                   int(jac_max_age), X, U_cmd, U_sat, stats, sched_a, grp, cols)
         message = _k.STATUS_TEXT.get(int(status), str(status))
     else:
         n_rec, status, t_fail, message = _run_scipy(method, *args, float(rtol), atol, int(max_steps),

@@ -100,6 +100,73 @@ def _jac_forward(x, u, f, th, J):
 
 
 @njit(cache=True, error_model="numpy")
+def _jac_grouped(x, u, f, th, J, grp, cols):
+    """J = df/dx by forward differences, one right-hand side per group of structurally
+    independent columns (extended plants; the groups from :func:`jacobian_groups`).
+
+    ``grp[j]`` is the group of column j; ``cols[g, i]`` the column of group g that row i depends
+    on (-1: none). The steps are those of :func:`_jac_forward`: where the pattern holds, the
+    same differences (up to rounding), from ``1 + n_groups`` right-hand sides instead of ``1 + n``.
+    """
+    n = x.shape[0]
+    f0 = np.empty(n)
+    f1 = np.empty(n)
+    xw = x.copy()
+    extended_rhs(x, u, f, th, f0)
+    J[:, :] = 0.0
+    for g in range(cols.shape[0]):
+        for j in range(n):
+            if grp[j] == g:
+                xw[j] = x[j] + 1e-7 * th[SCALE0 + j]
+        extended_rhs(xw, u, f, th, f1)
+        for j in range(n):
+            if grp[j] == g:
+                xw[j] = x[j]
+        for i in range(n):
+            j = cols[g, i]
+            if j >= 0:
+                J[i, j] = (f1[i] - f0[i]) / (1e-7 * th[SCALE0 + j])
+
+
+def jacobian_groups(x, u, f, th, probes=4, seed=0):
+    """Column groups for :func:`_jac_grouped`: (grp (n,), cols (n_groups, n)) int64.
+
+    The sparsity pattern of an extended plant's df/dx is taken as the union of the non-zero
+    entries of forward-difference Jacobians at ``x`` and at ``probes`` states around it
+    (random steps of 10 % of each state's scale, the valve command over its range), and the
+    columns are grouped greedily so that no two columns of a group share a row. An entry the
+    probes missed costs no accuracy (the integrator is a W-method, second order for any matrix).
+    """
+    x = np.asarray(x, float)
+    n = x.shape[0]
+    sc = np.asarray(th[SCALE0:SCALE0 + n], float)
+    rng = np.random.default_rng(seed)
+    J = np.zeros((n, n))
+    pat = np.zeros((n, n), dtype=bool)
+    for k in range(probes + 1):
+        xk = x if k == 0 else x + 0.1 * sc * rng.standard_normal(n)
+        uk = u if k == 0 else rng.uniform(-1.0, 1.0)
+        _jac_forward(np.ascontiguousarray(xk), float(uk), float(f), th, J)
+        pat |= (J != 0.0) | ~np.isfinite(J)
+    grp = np.full(n, -1, dtype=np.int64)
+    rows_of = []                       # rows already taken, per group
+    for j in range(n):
+        rows = pat[:, j]
+        for g, taken in enumerate(rows_of):
+            if not np.any(taken & rows):
+                grp[j] = g
+                taken |= rows
+                break
+        else:
+            grp[j] = len(rows_of)
+            rows_of.append(rows.copy())
+    cols = np.full((len(rows_of), n), -1, dtype=np.int64)
+    for j in range(n):
+        cols[grp[j], pat[:, j]] = j
+    return grp, cols
+
+
+@njit(cache=True, error_model="numpy")
 def _lu(W, piv):
     """In-place LU factorization with partial pivoting; False if singular."""
     n = W.shape[0]
@@ -262,7 +329,7 @@ def new_workspace(n):
 
 @njit(cache=True, error_model="numpy")
 def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stats, ws, f0_valid,
-                       jac_max_age):
+                       jac_max_age, grp, cols):
     """Advance ``x`` in place from t0 to t1 with the valve command ``u`` and force ``f`` held.
 
     Parameters
@@ -286,6 +353,9 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
         the ode23s scheme). Larger values use the formula as a W-method (second
         order for any matrix, Steihaug & Wolfbrandt 1979); the Jacobian is always
         refreshed after a rejected step and when ``ws[4][0] < 0``.
+    grp, cols : ndarray int64
+        Column groups of an extended plant's Jacobian (:func:`jacobian_groups`); ``cols`` with
+        no rows: one difference per column.
 
     Returns
     -------
@@ -317,7 +387,10 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
             last = True
         ok = True
         if st[0] < 0.0 or st[0] >= jac_max_age:
-            jac_into(x, u, f, th, J)
+            if core or cols.shape[0] == 0:
+                jac_into(x, u, f, th, J)
+            else:
+                _jac_grouped(x, u, f, th, J, grp, cols)
             st[0] = 0.0
             st[1] = 0.0
         if abs(h - st[1]) > 1e-9 * h:    # (sample intervals differ by rounding: keep their LU)
@@ -519,7 +592,7 @@ def filter_scheduling(meas, state, a, first):
 @njit(cache=True, error_model="numpy")
 def run_closed_loop(th, x0, t, r, rdot, fext, z0, S, axes, axis_off, strides, sched_idx, in_idx,
                     u_off, u_lim, aw, gain, noise, quant, rtol, atol, h0, max_steps, jac_max_age,
-                    X, U_cmd, U_sat, stats, sched_a):
+                    X, U_cmd, U_sat, stats, sched_a, grp, cols):
     """Run the sampled loop over the sample instants ``t`` (N + 1 points).
 
     At each ``t[k]``: measure, run the controller, record; then integrate the
@@ -563,7 +636,7 @@ def run_closed_loop(th, x0, t, r, rdot, fext, z0, S, axes, axis_off, strides, sc
             f0_valid = False
             ws[4][0] = -1.0             # the Jacobian depends on the force (through the mass term)
         status, h, tr = integrate_interval(x, t[k], t[k + 1], us, fext[k], th, rtol, atol, h,
-                                           t[k + 1] - t[k], max_steps, stats, ws, f0_valid, jac_max_age)
+                                           t[k + 1] - t[k], max_steps, stats, ws, f0_valid, jac_max_age, grp, cols)
         f0_valid = True
         u_prev = us
         f_prev = fext[k]
@@ -597,7 +670,7 @@ def _dependency_sources():
 
 def _key_caches_on_dependencies() -> str:
     fp = _source_fingerprint(_dependency_sources())
-    for fn in (rhs_into, _rhs_rows, jac_into, _jac_forward, _lu, _solve, _lu6, _solve6, new_workspace,
+    for fn in (rhs_into, _rhs_rows, jac_into, _jac_forward, _jac_grouped, _lu, _solve, _lu6, _solve6, new_workspace,
                integrate_interval, measure,
                _axis_position, controller_step, _controller_step, filter_scheduling, run_closed_loop):
         cache = getattr(fn, "_cache", None)
