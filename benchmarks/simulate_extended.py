@@ -9,7 +9,8 @@ Kp = 30 /m, |u| <= 1) on two extended plants:
   7 states).
 
 Each is simulated by :func:`servo_design.sim.closed_loop.simulate` (compiled Rosenbrock 2(3), 1 kHz
-sampled P controller, finite-difference Jacobian of the extended plant) and by
+sampled P controller, finite-difference Jacobian of the extended plant, one difference per group of
+structurally independent columns) and by
 ``control.input_output_response`` on ``plant.to_iosystem`` closed with a continuous P
 controller (RK45, python-control's default). Prints wall times, the ratio, our real-time
 factor and the agreement of the two (continuous vs 1 ms ZOH controller: a few % of the step).

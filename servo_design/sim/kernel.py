@@ -49,7 +49,7 @@ def rhs_into(x, u, f, th, out):
     out[5] = d[5]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _rhs_rows(V, rin, rout, u, f, th):
     """V[rout] = f(V[rin], u) (row form of :func:`rhs_into`, no array views for six states)."""
     if th.shape[0] > N_THETA:
@@ -71,7 +71,9 @@ def jac_into(x, u, f, th, J):
     The integrator needs no exact Jacobian (the Rosenbrock formula is also a W-method, second
     order for any matrix), so an extended plant gets one-sided differences with steps of 1e-7
     of each state's scale: n + 1 right-hand sides instead of the 2 (n + 2) of
-    :func:`servo_design.plant.extended_jacobian`, which linearization uses.
+    :func:`servo_design.plant.extended_jacobian`, which linearization uses. (The integrator
+    takes the same differences in groups of structurally independent columns,
+    :func:`_jac_grouped`.)
     """
     if th.shape[0] > N_THETA:
         _jac_forward(x, u, f, th, J)
@@ -455,7 +457,8 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
                 h = max(h, h_try)
         else:
             stats[1] += 1
-            st[0] = -1.0                 # a rejected step gets a fresh Jacobian
+            if st[0] > 0.0:              # a rejected step gets a fresh Jacobian (one evaluated at this x,
+                st[0] = -1.0             # age 0, is that already: x, u and f are those of its evaluation)
             fac = 0.2 if not np.isfinite(err) else max(0.2, 0.8 / np.cbrt(err))
             h = h * fac
             if h < hmin:
@@ -463,7 +466,7 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
     return OK, h, t
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def measure(x, r, rdot, alpha, gain, noise_k, quant, meas, th):
     """Sensor model: ``meas = quantize(gain * signal + noise)`` for the controller signals.
 
@@ -521,7 +524,7 @@ def controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_of
                             np.zeros(d, dtype=np.int64), np.zeros(d), np.zeros(z.shape[0]))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_off, u_lim, aw, M, ipos, tpos,
                      zn):
     """:func:`controller_step` with its work arrays given (ipos, tpos (d,), zn (nz,)): no allocation."""
@@ -579,7 +582,7 @@ def _controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_o
     return u, us
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def filter_scheduling(meas, state, a, first):
     """p_L_f = first-order filtered measured p_L (coefficient ``a`` per sample); ``state`` (1,) persists."""
     if first:
