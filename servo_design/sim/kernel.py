@@ -49,7 +49,7 @@ def rhs_into(x, u, f, th, out):
     out[5] = d[5]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _rhs_rows(V, rin, rout, u, f, th):
     """V[rout] = f(V[rin], u) (row form of :func:`rhs_into`, no array views for six states)."""
     if th.shape[0] > N_THETA:
@@ -71,7 +71,9 @@ def jac_into(x, u, f, th, J):
     The integrator needs no exact Jacobian (the Rosenbrock formula is also a W-method, second
     order for any matrix), so an extended plant gets one-sided differences with steps of 1e-7
     of each state's scale: n + 1 right-hand sides instead of the 2 (n + 2) of
-    :func:`servo_design.plant.extended_jacobian`, which linearization uses.
+    :func:`servo_design.plant.extended_jacobian`, which linearization uses. (The integrator
+    takes the same differences in groups of structurally independent columns,
+    :func:`_jac_grouped`.)
     """
     if th.shape[0] > N_THETA:
         _jac_forward(x, u, f, th, J)
@@ -97,6 +99,73 @@ def _jac_forward(x, u, f, th, J):
         xw[j] = x[j]
         for i in range(n):
             J[i, j] = (f1[i] - f0[i]) / h
+
+
+@njit(cache=True, error_model="numpy")
+def _jac_grouped(x, u, f, th, J, grp, cols):
+    """J = df/dx by forward differences, one right-hand side per group of structurally
+    independent columns (extended plants; the groups from :func:`jacobian_groups`).
+
+    ``grp[j]`` is the group of column j; ``cols[g, i]`` the column of group g that row i depends
+    on (-1: none). The steps are those of :func:`_jac_forward`: where the pattern holds, the
+    same differences (up to rounding), from ``1 + n_groups`` right-hand sides instead of ``1 + n``.
+    """
+    n = x.shape[0]
+    f0 = np.empty(n)
+    f1 = np.empty(n)
+    xw = x.copy()
+    extended_rhs(x, u, f, th, f0)
+    J[:, :] = 0.0
+    for g in range(cols.shape[0]):
+        for j in range(n):
+            if grp[j] == g:
+                xw[j] = x[j] + 1e-7 * th[SCALE0 + j]
+        extended_rhs(xw, u, f, th, f1)
+        for j in range(n):
+            if grp[j] == g:
+                xw[j] = x[j]
+        for i in range(n):
+            j = cols[g, i]
+            if j >= 0:
+                J[i, j] = (f1[i] - f0[i]) / (1e-7 * th[SCALE0 + j])
+
+
+def jacobian_groups(x, u, f, th, probes=4, seed=0):
+    """Column groups for :func:`_jac_grouped`: (grp (n,), cols (n_groups, n)) int64.
+
+    The sparsity pattern of an extended plant's df/dx is taken as the union of the non-zero
+    entries of forward-difference Jacobians at ``x`` and at ``probes`` states around it
+    (random steps of 10 % of each state's scale, the valve command over its range), and the
+    columns are grouped greedily so that no two columns of a group share a row. An entry the
+    probes missed costs no accuracy (the integrator is a W-method, second order for any matrix).
+    """
+    x = np.asarray(x, float)
+    n = x.shape[0]
+    sc = np.asarray(th[SCALE0:SCALE0 + n], float)
+    rng = np.random.default_rng(seed)
+    J = np.zeros((n, n))
+    pat = np.zeros((n, n), dtype=bool)
+    for k in range(probes + 1):
+        xk = x if k == 0 else x + 0.1 * sc * rng.standard_normal(n)
+        uk = u if k == 0 else rng.uniform(-1.0, 1.0)
+        _jac_forward(np.ascontiguousarray(xk), float(uk), float(f), th, J)
+        pat |= (J != 0.0) | ~np.isfinite(J)
+    grp = np.full(n, -1, dtype=np.int64)
+    rows_of = []                       # rows already taken, per group
+    for j in range(n):
+        rows = pat[:, j]
+        for g, taken in enumerate(rows_of):
+            if not np.any(taken & rows):
+                grp[j] = g
+                taken |= rows
+                break
+        else:
+            grp[j] = len(rows_of)
+            rows_of.append(rows.copy())
+    cols = np.full((len(rows_of), n), -1, dtype=np.int64)
+    for j in range(n):
+        cols[grp[j], pat[:, j]] = j
+    return grp, cols
 
 
 @njit(cache=True, error_model="numpy")
@@ -150,20 +219,119 @@ def _solve(W, piv, B, row):
         B[row, i] = s / W[i, i]
 
 
+# --- the six-state plant: a structured factorization of W = I - h d J --------------------------
+# J has the pattern of JAC_INDEX: rows 0..3 (x_p, v_p, p_A, p_B) couple among themselves and to
+# x_v (column 4) only; the spool rows 4, 5 depend on x_v, v_v alone. W is block upper triangular,
+# [[H, C], [0, S]] with H 4x4 (H[0, 2] = H[0, 3] = 0) and S 2x2, so W y = b is solved as
+# S y_s = b_s, then H y_h = b_h - C y_s. Both blocks are eliminated without pivoting: W is the
+# identity plus h d times the plant operator, whose pivots (dimensionless) stay near 1 or above for
+# the steps the error control takes; a pivot below PIVOT_MIN (or not finite) hands the matrix to
+# the general pivoted _lu instead.
+PIVOT_MIN = 1e-2
+_CORE_PATTERN = {(0, 1), (1, 0), (1, 1), (1, 2), (1, 3), (2, 0), (2, 1), (2, 2), (2, 3), (2, 4),
+                 (3, 0), (3, 1), (3, 2), (3, 3), (3, 4), (4, 5), (5, 4), (5, 5)}
+assert {(int(i), int(j)) for i, j in zip(_JR[:18], _JC[:18])} <= _CORE_PATTERN, \
+    "plant_jacobian_entries left the pattern _lu6 assumes: update _lu6/_solve6"
+
+
+@njit(cache=True, error_model="numpy")
+def _lu6(W, F):
+    """Structured factorization of the six-state W (see above) into F (14,); True if usable.
+
+    W is left unchanged. F holds H = L U with L unit lower (l10, l20, l30, l21, l31, l32), the
+    reciprocal pivots of U (1/u00, 1/u11, 1/u22, 1/u33) and u23 (U's other off-diagonal entries
+    are W's: w01, w12, w13); and S = [[1, 0], [l54, 1]] [[w44, w45], [0, u55]] (l54, 1/u55, 1/w44).
+    """
+    w00 = W[0, 0]
+    w44 = W[4, 4]
+    if not (abs(w00) >= PIVOT_MIN and abs(w44) >= PIVOT_MIN):
+        return False
+    # spool block
+    l54 = W[5, 4] / w44
+    u55 = W[5, 5] - l54 * W[4, 5]
+    # hydraulic block: column 0 (row 0 is [w00, w01, 0, 0])
+    w01 = W[0, 1]
+    l10 = W[1, 0] / w00
+    l20 = W[2, 0] / w00
+    l30 = W[3, 0] / w00
+    u11 = W[1, 1] - l10 * w01
+    a21 = W[2, 1] - l20 * w01
+    a31 = W[3, 1] - l30 * w01
+    if not (abs(u55) >= PIVOT_MIN and abs(u11) >= PIVOT_MIN):
+        return False
+    # column 1
+    l21 = a21 / u11
+    l31 = a31 / u11
+    u12 = W[1, 2]
+    u13 = W[1, 3]
+    u22 = W[2, 2] - l21 * u12
+    u23 = W[2, 3] - l21 * u13
+    a32 = W[3, 2] - l31 * u12
+    a33 = W[3, 3] - l31 * u13
+    if not abs(u22) >= PIVOT_MIN:
+        return False
+    # column 2
+    l32 = a32 / u22
+    u33 = a33 - l32 * u23
+    if not abs(u33) >= PIVOT_MIN:
+        return False
+    F[0] = l10
+    F[1] = l20
+    F[2] = l30
+    F[3] = l21
+    F[4] = l31
+    F[5] = l32
+    F[6] = 1.0 / w00
+    F[7] = 1.0 / u11
+    F[8] = 1.0 / u22
+    F[9] = 1.0 / u33
+    F[10] = l54
+    F[11] = 1.0 / u55
+    F[12] = 1.0 / w44
+    F[13] = u23
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def _solve6(W, F, B, row):
+    """Solve W x = B[row] in place with the factors of :func:`_lu6`."""
+    b0 = B[row, 0]
+    b1 = B[row, 1]
+    b4 = B[row, 4]
+    y5 = (B[row, 5] - F[10] * b4) * F[11]
+    y4 = (b4 - W[4, 5] * y5) * F[12]
+    c2 = B[row, 2] - W[2, 4] * y4
+    c3 = B[row, 3] - W[3, 4] * y4
+    z1 = b1 - F[0] * b0
+    z2 = c2 - F[1] * b0 - F[3] * z1
+    z3 = c3 - F[2] * b0 - F[4] * z1 - F[5] * z2
+    y3 = z3 * F[9]
+    y2 = (z2 - F[13] * y3) * F[8]
+    y1 = (z1 - W[1, 2] * y2 - W[1, 3] * y3) * F[7]
+    y0 = (b0 - W[0, 1] * y1) * F[6]
+    B[row, 0] = y0
+    B[row, 1] = y1
+    B[row, 2] = y2
+    B[row, 3] = y3
+    B[row, 4] = y4
+    B[row, 5] = y5
+
+
 @njit(cache=True, error_model="numpy")
 def new_workspace(n):
     """Work arrays of :func:`integrate_interval` for ``n`` states.
 
-    (vectors (8, n), J, W (n, n), pivots, state) with state = [age of J in
-    accepted steps (-1: none), step size of the current factorization of W].
+    (vectors (8, n), J, W (n, n), pivots, state, F (14,)) with state = [age of J in
+    accepted steps (-1: none), step size of the current factorization of W, 1 if that
+    factorization is the structured one of :func:`_lu6` (in F), 0 if the pivoted :func:`_lu`].
     """
     return (np.zeros((8, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros(n, dtype=np.int64),
-            np.array([-1.0, 0.0]))
+            np.array([-1.0, 0.0, 0.0]), np.zeros(14))
 
 
 @njit(cache=True, error_model="numpy")
 def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stats, ws, f0_valid,
-                       jac_max_age):
+                       jac_max_age, grp, cols):
     """Advance ``x`` in place from t0 to t1 with the valve command ``u`` and force ``f`` held.
 
     Parameters
@@ -187,6 +355,9 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
         the ode23s scheme). Larger values use the formula as a W-method (second
         order for any matrix, Steihaug & Wolfbrandt 1979); the Jacobian is always
         refreshed after a rejected step and when ``ws[4][0] < 0``.
+    grp, cols : ndarray int64
+        Column groups of an extended plant's Jacobian (:func:`jacobian_groups`); ``cols`` with
+        no rows: one difference per column.
 
     Returns
     -------
@@ -198,7 +369,8 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
         Time reached [s].
     """
     n = x.shape[0]
-    V, J, W, piv, st = ws
+    V, J, W, piv, st, F = ws
+    core = n == 6 and th.shape[0] <= N_THETA      # the six-state plant: structured W (_lu6)
     # rows of V: F0, F1, F2, k1, k2, k3, y1, yn (2-D indexing: no array views in the hot loop)
     t = t0
     if not f0_valid:
@@ -217,7 +389,10 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
             last = True
         ok = True
         if st[0] < 0.0 or st[0] >= jac_max_age:
-            jac_into(x, u, f, th, J)
+            if core or cols.shape[0] == 0:
+                jac_into(x, u, f, th, J)
+            else:
+                _jac_grouped(x, u, f, th, J, grp, cols)
             st[0] = 0.0
             st[1] = 0.0
         if abs(h - st[1]) > 1e-9 * h:    # (sample intervals differ by rounding: keep their LU)
@@ -226,26 +401,41 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
                 for j in range(n):
                     W[i, j] = -hd * J[i, j]
                 W[i, i] += 1.0
-            ok = _lu(W, piv)
+            ok = False
+            if core and _lu6(W, F):
+                ok = True
+                st[2] = 1.0
+            else:
+                ok = _lu(W, piv)
+                st[2] = 0.0
             st[1] = h if ok else 0.0
         err = np.inf
         if ok:
             for i in range(n):
                 V[3, i] = V[0, i]
-            _solve(W, piv, V, 3)
+            if st[2] == 1.0:
+                _solve6(W, F, V, 3)
+            else:
+                _solve(W, piv, V, 3)
             for i in range(n):
                 V[6, i] = x[i] + 0.5 * h * V[3, i]
             _rhs_rows(V, 6, 1, u, f, th)
             for i in range(n):
                 V[4, i] = V[1, i] - V[3, i]
-            _solve(W, piv, V, 4)
+            if st[2] == 1.0:
+                _solve6(W, F, V, 4)
+            else:
+                _solve(W, piv, V, 4)
             for i in range(n):
                 V[4, i] += V[3, i]
                 V[7, i] = x[i] + h * V[4, i]
             _rhs_rows(V, 7, 2, u, f, th)
             for i in range(n):
                 V[5, i] = V[2, i] - _E32 * (V[4, i] - V[1, i]) - 2.0 * (V[3, i] - V[0, i])
-            _solve(W, piv, V, 5)
+            if st[2] == 1.0:
+                _solve6(W, F, V, 5)
+            else:
+                _solve(W, piv, V, 5)
             stats[2] += 2
             err = 0.0
             for i in range(n):
@@ -267,7 +457,8 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
                 h = max(h, h_try)
         else:
             stats[1] += 1
-            st[0] = -1.0                 # a rejected step gets a fresh Jacobian
+            if st[0] > 0.0:              # a rejected step gets a fresh Jacobian (one evaluated at this x,
+                st[0] = -1.0             # age 0, is that already: x, u and f are those of its evaluation)
             fac = 0.2 if not np.isfinite(err) else max(0.2, 0.8 / np.cbrt(err))
             h = h * fac
             if h < hmin:
@@ -275,7 +466,7 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
     return OK, h, t
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def measure(x, r, rdot, alpha, gain, noise_k, quant, meas, th):
     """Sensor model: ``meas = quantize(gain * signal + noise)`` for the controller signals.
 
@@ -328,6 +519,15 @@ def controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_of
     -------
     (u_cmd, u_sat) : (float, float)
     """
+    d = sched_idx.shape[0]
+    return _controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_off, u_lim, aw, M,
+                            np.zeros(d, dtype=np.int64), np.zeros(d), np.zeros(z.shape[0]))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_off, u_lim, aw, M, ipos, tpos,
+                     zn):
+    """:func:`controller_step` with its work arrays given (ipos, tpos (d,), zn (nz,)): no allocation."""
     nz = z.shape[0]
     nw = in_idx.shape[0]
     d = sched_idx.shape[0]
@@ -337,8 +537,9 @@ def controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_of
             for j in range(nc):
                 M[i, j] = S[0, i, j]
     else:
-        ipos = np.zeros(d, dtype=np.int64)
-        tpos = np.zeros(d)
+        for j in range(d):
+            ipos[j] = 0
+            tpos[j] = 0.0
         for j in range(d):
             na = axis_off[j + 1] - axis_off[j]
             if na > 1:
@@ -369,7 +570,6 @@ def controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_of
         u += M[nz, nz + j] * meas[in_idx[j]]
     us = min(max(u, -u_lim), u_lim)
     if nz > 0:
-        zn = np.zeros(nz)
         for i in range(nz):
             acc = aw[i] * (us - u)
             for j in range(nz):
@@ -382,7 +582,7 @@ def controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_of
     return u, us
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def filter_scheduling(meas, state, a, first):
     """p_L_f = first-order filtered measured p_L (coefficient ``a`` per sample); ``state`` (1,) persists."""
     if first:
@@ -395,7 +595,7 @@ def filter_scheduling(meas, state, a, first):
 @njit(cache=True, error_model="numpy")
 def run_closed_loop(th, x0, t, r, rdot, fext, z0, S, axes, axis_off, strides, sched_idx, in_idx,
                     u_off, u_lim, aw, gain, noise, quant, rtol, atol, h0, max_steps, jac_max_age,
-                    X, U_cmd, U_sat, stats, sched_a):
+                    X, U_cmd, U_sat, stats, sched_a, grp, cols):
     """Run the sampled loop over the sample instants ``t`` (N + 1 points).
 
     At each ``t[k]``: measure, run the controller, record; then integrate the
@@ -411,6 +611,9 @@ def run_closed_loop(th, x0, t, r, rdot, fext, z0, S, axes, axis_off, strides, sc
     alpha = th[A_B] / th[A_A]
     meas = np.empty(N_SIGNALS)
     M = np.empty(S.shape[1:])
+    ipos = np.zeros(sched_idx.shape[0], dtype=np.int64)
+    tpos = np.zeros(sched_idx.shape[0])
+    zn = np.zeros(z.shape[0])
     ws = new_workspace(x.shape[0])
     pf = np.zeros(1)
     h = h0
@@ -424,7 +627,8 @@ def run_closed_loop(th, x0, t, r, rdot, fext, z0, S, axes, axis_off, strides, sc
             X[k, i] = x[i]
         measure(x, r[k], rdot[k], alpha, gain, noise[k], quant, meas, th)
         filter_scheduling(meas, pf, sched_a, k == 0)
-        uc, us = controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_off, u_lim, aw, M)
+        uc, us = _controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_off, u_lim, aw, M,
+                                  ipos, tpos, zn)
         U_cmd[k] = uc
         U_sat[k] = us
         if k == n - 1:
@@ -435,7 +639,7 @@ def run_closed_loop(th, x0, t, r, rdot, fext, z0, S, axes, axis_off, strides, sc
             f0_valid = False
             ws[4][0] = -1.0             # the Jacobian depends on the force (through the mass term)
         status, h, tr = integrate_interval(x, t[k], t[k + 1], us, fext[k], th, rtol, atol, h,
-                                           t[k + 1] - t[k], max_steps, stats, ws, f0_valid, jac_max_age)
+                                           t[k + 1] - t[k], max_steps, stats, ws, f0_valid, jac_max_age, grp, cols)
         f0_valid = True
         u_prev = us
         f_prev = fext[k]
@@ -469,8 +673,9 @@ def _dependency_sources():
 
 def _key_caches_on_dependencies() -> str:
     fp = _source_fingerprint(_dependency_sources())
-    for fn in (rhs_into, _rhs_rows, jac_into, _jac_forward, _lu, _solve, new_workspace, integrate_interval, measure,
-               _axis_position, controller_step, filter_scheduling, run_closed_loop):
+    for fn in (rhs_into, _rhs_rows, jac_into, _jac_forward, _jac_grouped, _lu, _solve, _lu6, _solve6, new_workspace,
+               integrate_interval, measure,
+               _axis_position, controller_step, _controller_step, filter_scheduling, run_closed_loop):
         cache = getattr(fn, "_cache", None)
         try:
             orig = cache._index_key
