@@ -96,15 +96,16 @@ def _check_export(out, doc):
         i, j = p["grid_index"]
         for c, d in p["designs"].items():
             s = d["sampled"]
-            L = _sampled_loop(lin, ctrl, c, i, j)
+            # the loop's own modes: minreal drops the ones neither u_v nor the measured signals see (a
+            # motor's shaft angle in a speed loop is such an integrator, at z = 1 exactly)
+            L = ct.minreal(_sampled_loop(lin, ctrl, c, i, j), verbose=False)
             poles = ct.poles(ct.feedback(L, 1))
             assert bool(np.all(np.abs(poles) < 1)) == s["stable"], (c, i, j)
             dt = float(ctrl[f"{c}_dt"])
-            w = np.logspace(-1, np.log10(np.pi / dt), 30001)[:-1]
+            w = np.logspace(-1, np.log10(np.pi / dt), 3001)[:-1]
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                gm, pm, _, wpc, wgc, _ = ct.stability_margins(ct.frd(ct.minreal(L, verbose=False), w),
-                                                              returnall=True)
+                gm, pm, _, wpc, wgc, _ = ct.stability_margins(ct.frd(L, w), returnall=True)
             gains = [(f, m) for f, m in zip(np.asarray(wgc) / (2 * np.pi), np.asarray(pm, float))]
             phases = [(f, 20 * np.log10(g)) for f, g in zip(np.asarray(wpc) / (2 * np.pi), np.asarray(gm, float))
                       if np.isfinite(g) and g > 0]

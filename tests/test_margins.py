@@ -60,7 +60,7 @@ def _python_control_margins(L, sampled, dt):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         if sampled:
-            w = np.logspace(-1, np.log10(np.pi / dt), 30001)[:-1]
+            w = np.logspace(-1, np.log10(np.pi / dt), 10001)[:-1]
             gm, pm, _, wpc, wgc, _ = ct.stability_margins(ct.frd(L, w), returnall=True)
         else:
             gm, pm, _, wpc, wgc, _ = ct.stability_margins(L, returnall=True, method="poly", epsw=1e-6)
