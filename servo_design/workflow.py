@@ -1023,15 +1023,15 @@ def _schedule_filter(gd, method, plant=None) -> float:
     """p_L filter time constant [s] of a loop scheduled over load (a p_L axis of 2 or more points); else 0.
 
     On the raw p_L the held trims step at the midpoints (design.schedule.schedule); with the
-    filter they are interpolated. A motor's position or speed loop needs the filter (its load
-    step limit-cycles without it), and so do velocity, force and pressure loops. A cylinder's
-    position loop (``plant`` given, not a motor) keeps the raw-p_L schedule: filtered, the
-    industrial example's LQI step overshoot at one point grew from 2.8 to 5.7 % and its load-step
-    deviations by up to a quarter.
+    filter they are interpolated. Every loop needs it: a motor's load step limit-cycles without
+    it, and so does a cylinder's position loop between grid loads. The industrial example's
+    scheduled PID, stepped 5 mm at its own load (p_L = 0, between the grid's -50 and 25 bar),
+    kept a 1-4 mm, 30 Hz limit cycle on the raw p_L, as the swinging p_L crossed the -12.5 bar
+    midpoint; filtered it settles (tests/test_loops_nonlinear.py). (An earlier choice kept the
+    raw p_L for cylinder position loops for a lower LQI overshoot at grid points, where the
+    verification ran; between them it was never checked.) ``plant`` is kept for callers.
     """
     if gd.axis_names[1] != "p_L" or len(gd.coords[1]) < 2:
-        return 0.0
-    if plant is not None and not plant.is_motor and getattr(gd.specs, "loop", "position") == "position":
         return 0.0
     wc = np.asarray(gd[method].margins.get("wc", np.nan), float)
     wc = wc[np.isfinite(wc) & (wc > 0)]

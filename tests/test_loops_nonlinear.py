@@ -255,6 +255,24 @@ def test_motor_schedule_on_raw_load_pressure_limit_cycles(motor):
     assert np.max(np.abs(v_f[late])) < 0.02 * 100 * RPM
 
 
+def test_cylinder_position_schedule_between_grid_loads():
+    """The industrial example's scheduled PID, a 5 mm step at its own load (p_L = 0, between the grid's
+    -50 and 25 bar): on the raw p_L the held trims step at the -12.5 bar midpoint as p_L swings and the
+    loop keeps a ~30 Hz limit cycle of millimetres; the run's filtered schedule settles (budget ~20 s)."""
+    raw = yaml.safe_load((CONFIGS / "industrial-63-36.yaml").read_text())
+    raw["operating_grid"]["positions"] = ["150 mm", "250 mm", "350 mm"]
+    raw["design"]["controllers"] = ["pid"]
+    loop = _loop(parse_config(raw))
+    assert loop.ctrl.schedule_tau > 0 and "p_L_f" in loop.ctrl.schedule
+    raw_ctrl = schedule(wf._schedulable(loop.gd, loop.lin), "pid")
+    assert raw_ctrl.schedule_tau == 0
+    sc = make_scenario("step", start=0.25, base=0.25, size=5e-3, duration=1.0)   # load.force = 0: p_L ~ 0
+    late = lambda res: res.x[res.t > 0.7, 0]                                      # noqa: E731
+    x_raw, x_f = late(simulate(loop.plant, raw_ctrl, sc)), late(simulate(loop.plant, loop.ctrl, sc))
+    assert np.ptp(x_raw) > 0.5e-3                  # the limit cycle of the raw schedule
+    assert np.ptp(x_f) < 50e-6 and abs(x_f[-1] - 0.255) < 0.03 * 5e-3
+
+
 def test_motor_load_torque_step_is_rejected(motor):
     """+10 N m load torque at standstill (reference 0): the speed dips (the torque acts) and
     returns within 1 % of 100 rpm."""
