@@ -230,8 +230,9 @@ def _solve(W, piv, B, row):
 PIVOT_MIN = 1e-2
 _CORE_PATTERN = {(0, 1), (1, 0), (1, 1), (1, 2), (1, 3), (2, 0), (2, 1), (2, 2), (2, 3), (2, 4),
                  (3, 0), (3, 1), (3, 2), (3, 3), (3, 4), (4, 5), (5, 4), (5, 5)}
-assert {(int(i), int(j)) for i, j in zip(_JR[:18], _JC[:18])} <= _CORE_PATTERN, \
-    "plant_jacobian_entries left the pattern _lu6 assumes: update _lu6/_solve6"
+if not {(int(i), int(j)) for i, j in zip(_JR[:18], _JC[:18])} <= _CORE_PATTERN:
+    raise RuntimeError("sim.kernel: plant_jacobian_entries left the sparsity pattern _lu6 assumes, expected "
+                       "entries within _CORE_PATTERN (update _lu6/_solve6)")
 
 
 @njit(cache=True, error_model="numpy")
