@@ -248,14 +248,25 @@ def check_out_dir(out_dir: Path, config_path: str, option: str = "--out") -> Pat
     return check_target(out_dir, option=option, protect=(config_path,))
 
 
+def _failure_code(e: Exception, what: str) -> int:
+    """The CLI boundary for a failed command: a config or output-folder problem is one line and exit 2,
+    anything else one line ``<what> failed: <Type>: <message>`` and exit 1; never a traceback."""
+    from .config import ConfigError
+    from .outputs import OutputFolderError
+    if isinstance(e, (ConfigError, OutputFolderError)):
+        _err(str(e))
+        return EXIT_USAGE
+    msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
+    _err(f"{what} failed: {type(e).__name__}{': ' + msg if msg else ''}")
+    return EXIT_FAILURE
+
+
 def _locked(out_dir: Path, option: str, what: str, work):
     """``work()`` holding the lock of ``out_dir`` (one writer per folder); (None, its result) or (exit code, None).
 
-    A config or output-folder problem is exit 2, an interruption 130/143/129, any other failure
-    one line ``<what> failed: <Type>: <message>`` and exit 1; never a traceback.
+    An interruption is 130/143/129, other failures as :func:`_failure_code`.
     """
-    from .config import ConfigError
-    from .outputs import OutputFolderError, output_lock
+    from .outputs import output_lock
     existed = out_dir.is_dir()
     try:
         with output_lock(out_dir, option):
@@ -264,12 +275,7 @@ def _locked(out_dir: Path, option: str, what: str, work):
         _err(_interrupted_run(e, out_dir, existed))
         return _interrupt_code(e), None
     except Exception as e:  # noqa: BLE001 - the CLI boundary: one line, no traceback
-        if isinstance(e, (ConfigError, OutputFolderError)):
-            _err(str(e))
-            return EXIT_USAGE, None
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
-        _err(f"{what} failed: {type(e).__name__}{': ' + msg if msg else ''}")
-        return EXIT_FAILURE, None
+        return _failure_code(e, what), None
 
 
 def cmd_run(args) -> int:
@@ -284,8 +290,7 @@ def cmd_run(args) -> int:
         _err(f"the run workflow is not available ({e})")
         return EXIT_FAILURE
 
-    def work():
-        check_out_dir(out_dir, args.config, option)
+    def work():          # the folder was checked above; workflow.run checks it again under the lock
         if not args.quiet:
             for w in cfg.warnings:
                 print(f"warning: {w}", file=sys.stderr)
@@ -309,7 +314,6 @@ def cmd_sweep(args) -> int:
     formats = _formats(args.formats, ["html", "pdf"])
     if args.out:  # the default reports/<name>-sweep needs the config's name: the sweep layer checks it
         check_out_dir(Path(args.out), args.config)
-    from .outputs import OutputFolderError
     try:
         from .sweep import run_sweep
     except ImportError as e:
@@ -323,13 +327,7 @@ def cmd_sweep(args) -> int:
         _err(f"{_interruption(e)}; finished tasks are kept, continue with --resume")
         return _interrupt_code(e)
     except Exception as e:  # noqa: BLE001 - the CLI boundary
-        from .config import ConfigError
-        if isinstance(e, (ConfigError, OutputFolderError)):
-            _err(str(e))
-            return EXIT_USAGE
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
-        _err(f"sweep failed: {type(e).__name__}{': ' + msg if msg else ''}")
-        return EXIT_FAILURE
+        return _failure_code(e, "sweep")
     return EXIT_OK
 
 
@@ -344,8 +342,7 @@ def cmd_simulate(args) -> int:
     from .outputs import check_target
     check_target(out_dir, option=option, protect=protect)
 
-    def work():
-        check_target(out_dir, option=option, protect=protect)
+    def work():          # the folder was checked above; atomic_folder checks it again before the swap
         sim = run_simulation(cfg, inputs)
         write_simulation(sim, out_dir, option)
         return sim
