@@ -36,7 +36,7 @@ _EXPORTS = {
     "read_signals": ".datafiles", "write_signals": ".datafiles",
     "simulate": ".sim.closed_loop", "Sensor": ".sim.closed_loop", "SimulationResult": ".sim.result",
     "make_scenario": ".sim.scenarios", "Scenario": ".sim.scenarios",
-    "compute": ".workflow", "RunResult": ".workflow", "write_outputs": ".workflow",
+    "compute": ".workflow", "RunResult": ".results", "write_outputs": ".outputs.write",
 }
 
 __all__ = ["__version__", *_EXPORTS]

@@ -881,7 +881,7 @@ class RunConfig:
 
     @property
     def detail_points(self) -> str | list[int]:
-        """Detail points as :func:`servo_design.workflow.select_detail_points` reads them.
+        """Detail points as :func:`servo_design.points.select_detail_points` reads them.
 
         ``"all"``, ``"corners"`` (the four corners) or ``"centre"``; or a list of
         flat grid indices ``i * n_loads + j`` (``"none"`` gives ``[]``). The
@@ -1221,7 +1221,7 @@ def scenario_horizon(s: dict[str, Any], v_max: tuple[float, float] = (math.inf, 
     """Longest time a verification scenario simulates [s], and what sets it.
 
     A given ``duration`` is the horizon. Without one, the workflow
-    (:func:`servo_design.workflow._scenario_kwargs`) runs a step, reference
+    (:func:`servo_design.sim.scenarios.scenario_kwargs`) runs a step, reference
     step or load step for ``time`` plus the loop's step horizon, at most
     :data:`MAX_STEP_HORIZON_S`, and a position step at least twice its slew
     time at the no-load velocity ``v_max`` (extend, retract); a ramp, sine,
@@ -1362,7 +1362,7 @@ def _inert_keys(m, cfg: RunConfig) -> list[str]:
 
     Only keys given in the file count, never defaults. The rules follow what
     the plant packs (plant.HydraulicServoPlant._pack, _pack_extension) and
-    what the workflow passes to the simulator (workflow._scenario_kwargs).
+    what the workflow passes to the simulator (servo_design.sim.scenarios.scenario_kwargs).
     """
     c, out = cfg.components, []
     bm = m.fluid.bulk_modulus

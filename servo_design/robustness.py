@@ -28,14 +28,15 @@ class NominalDesign:
 
 
 def _linear_grid(cfg, plant):
-    from .workflow import _trim_and_linearize, grid_axes
+    from .stages import trim_and_linearize, grid_axes
     positions, axis, loads = grid_axes(cfg)
-    return _trim_and_linearize(plant, positions, loads, axis)
+    return trim_and_linearize(plant, positions, loads, axis)
 
 
 def nominal_design(cfg) -> NominalDesign:
     """Design every configured controller on the nominal plant and schedule it."""
-    from .workflow import _design, _local, _schedule
+    from .stages import design_points, schedule_design
+    from .analysis.loops import design_at
     plant = cfg.build_plant()
     lin = _linear_grid(cfg, plant)
     specs = cfg.design_specs()
@@ -43,9 +44,9 @@ def nominal_design(cfg) -> NominalDesign:
     local, ctrl, methods = {}, {}, []
     for m in cfg.controllers:
         try:
-            gd = _design(lin, specs, m)
-            local[m] = {(i, j): _plain_design(_local(gd, (i, j), m), specs) for i in range(n_x) for j in range(n_p)}
-            ctrl[m] = dataclasses.replace(_schedule(gd, m, plant), info={})
+            gd = design_points(lin, specs, m)
+            local[m] = {(i, j): _plain_design(design_at(gd, (i, j), m), specs) for i in range(n_x) for j in range(n_p)}
+            ctrl[m] = dataclasses.replace(schedule_design(gd, m, plant), info={})
             methods.append(m)
         except ValueError:
             continue
@@ -56,8 +57,8 @@ def nominal_design(cfg) -> NominalDesign:
 
 def _plain_design(d, specs) -> dict[str, Any]:
     """The controller of a Design as plain arrays (python-control systems do not pickle)."""
-    from .workflow import _controller_io
-    n_ref, meas = _controller_io(d, specs)
+    from .analysis.loops import controller_io
+    n_ref, meas = controller_io(d, specs)
     k = d.system
     return {"A": np.asarray(k.A, float), "B": np.asarray(k.B, float), "C": np.asarray(k.C, float),
             "D": np.asarray(k.D, float), "n_ref": n_ref, "measured": list(meas)}
@@ -72,7 +73,7 @@ def evaluate_fixed_design(cfg, nominal: NominalDesign) -> dict[str, Any]:
     flags against the specs, and ``all_specs_met``.
     """
     from . import analysis as an
-    from .workflow import _SS, _plant_for
+    from .analysis.loops import PlainSS, plant_for
     plant = cfg.build_plant()
     lin = _linear_grid(cfg, plant)
     lin._alpha = plant.area_ratio
@@ -80,7 +81,7 @@ def evaluate_fixed_design(cfg, nominal: NominalDesign) -> dict[str, Any]:
     row: dict[str, Any] = {}
     all_met = True
     for m in nominal.methods:
-        pms, gms, stable = _grid_margins(an, lin, nominal.local[m], _SS, _plant_for)
+        pms, gms, stable = _grid_margins(an, lin, nominal.local[m], PlainSS, plant_for)
         # signed margins (python-control's convention): the worst is the smallest magnitude
         pm, gm = min(pms, key=abs), min(gms, key=abs)
         row[f"{m}.phase_margin.worst"] = pm
@@ -94,7 +95,7 @@ def evaluate_fixed_design(cfg, nominal: NominalDesign) -> dict[str, Any]:
     return row
 
 
-def _grid_margins(an, lin, local, _SS, _plant_for):
+def _grid_margins(an, lin, local, PlainSS, plant_for):
     """Worst-case margins of fixed local controllers on the plants of ``lin``.
 
     All loops are evaluated on one frequency grid (dense at every lightly
@@ -105,8 +106,8 @@ def _grid_margins(an, lin, local, _SS, _plant_for):
     from . import margins as mgn
     loops, poles, stable = [], [], True
     for ij, d in local.items():
-        k = _SS(d["A"], d["B"], d["C"], d["D"])
-        P = _plant_for(lin, ij, d["measured"])
+        k = PlainSS(d["A"], d["B"], d["C"], d["D"])
+        P = plant_for(lin, ij, d["measured"])
         loops.append((P, k, d["n_ref"]))
         A_cl = an.closed_loop(P, k, d["n_ref"])[0]
         ev = np.linalg.eigvals(A_cl)
@@ -129,9 +130,10 @@ def _grid_margins(an, lin, local, _SS, _plant_for):
 def _nonlinear(cfg, plant, nominal, m) -> dict[str, Any]:
     """Nonlinear scenarios at the centre point with the nominal scheduled controller."""
     from .sim.closed_loop import simulate
-    from .workflow import REFERENCE_STEPS, PointEntry, scenario_for
+    from .sim.scenarios import REFERENCE_STEPS, scenario_for
+    from .results import PointEntry
     from .operating import trim
-    from .workflow import grid_axes
+    from .stages import grid_axes
     i, j = nominal.centre
     positions, axis, loads = grid_axes(cfg)
     x_p = float(positions[i])

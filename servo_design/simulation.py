@@ -12,7 +12,7 @@ Three inputs (docs/simulate.md):
   ``{type: step, size: 5 mm}``, followed likewise.
 
 The controller is designed and scheduled exactly as ``servo-design run`` does
-it (:func:`servo_design.workflow.scheduled_controller`) and run by
+it (:func:`servo_design.stages.scheduled_controller`) and run by
 :func:`servo_design.sim.closed_loop.simulate`, so the numbers are those of
 the API. ``F_ext`` in a file is the whole external force (it replaces
 ``load.force`` over the run; without the column ``load.force`` acts).
@@ -128,7 +128,7 @@ def _sampled(path: str, column: str, signal: str, cfg: RunConfig, plant):
 def _profile(text: str, cfg: RunConfig, plant, signal: str):
     """The Scenario of one ``verification.scenarios`` entry given as YAML text, as the run builds it."""
     from .sim.closed_loop import rest_state
-    from .workflow import scenario_for
+    from .sim.scenarios import scenario_for
     entry = parse_scenario(read_yaml(text, "--profile"), cfg, where="--profile")
     x_start = _start(cfg)
     if x_start is None:
@@ -205,7 +205,7 @@ def controller_for(cfg: RunConfig, inputs: SimulationInputs, plant):
     if inputs.method is None:
         from .controller import open_loop
         return open_loop(cfg.design["sample_time"], cfg.design_specs().valve_command_limit)
-    from .workflow import scheduled_controller
+    from .stages import scheduled_controller
     return scheduled_controller(cfg, inputs.method, plant)
 
 
@@ -218,7 +218,7 @@ def following_error(result, signal: str) -> dict[str, float]:
 def run_simulation(cfg: RunConfig, inputs: SimulationInputs) -> SimulationRun:
     """Design the controller if one is asked for, and simulate the nonlinear plant (no files written)."""
     from .sim.closed_loop import simulate
-    from .workflow import sensor_from_config
+    from .sim.scenarios import sensor_from_config
     plant = cfg.build_plant()
     ctrl = controller_for(cfg, inputs, plant)
     sensor, seed = sensor_from_config(cfg.sensor) if inputs.method is not None else (None, 0)

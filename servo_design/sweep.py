@@ -771,9 +771,9 @@ def _run_sweep(nominal, base, spec, sha, out_dir: Path, *, executor, scheduler, 
     cols = _columns(rows, first)
     best = pick_best(rows, spec.objective, spec.subject_to)
     stats = mc_statistics(rows) if spec.kind == "monte_carlo" else {}
-    from .workflow import _versions
+    from .workflow import versions
     warnings = cache_warnings + [f"variant {r['index']}: {r['error']}" for r in rows if not r.get("ok")]
-    prov = {"config_sha256": sha, "versions": _versions(), "seed": spec.seed, "n_variants": len(variants),
+    prov = {"config_sha256": sha, "versions": versions(), "seed": spec.seed, "n_variants": len(variants),
             "reused_tasks": len(cached)}
     result = SweepResult(nominal.name, spec.kind, spec, rows, cols, best, stats, prov, warnings)
     write_sweep_outputs(result, out_dir, store, formats, option)

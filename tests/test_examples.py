@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from servo_design.cli import main
-from servo_design.workflow import results_schema, validate_json
+from servo_design.results import results_schema, validate_json
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ["industrial-63-36", "symmetric-high-response", "heavy-load", "long-line-actuator", "motor-speed-drive",

@@ -28,7 +28,7 @@ import yaml
 from scipy.linalg import expm
 from scipy.optimize import brentq
 
-from servo_design import workflow as wf
+from servo_design import stages
 from servo_design.config import load_config, parse_config
 from servo_design.design.schedule import design_grid, schedule
 from servo_design.physics.friction import friction_stribeck
@@ -60,11 +60,11 @@ class Loop:
 def _loop(cfg) -> Loop:
     plant = cfg.build_plant()
     specs = cfg.design_specs()
-    positions, load_axis, loads = wf.grid_axes(cfg)
-    lin = wf._trim_and_linearize(plant, positions, loads, load_axis)
+    positions, load_axis, loads = stages.grid_axes(cfg)
+    lin = stages.trim_and_linearize(plant, positions, loads, load_axis)
     gd = design_grid(lin, specs, methods=("pid",))
-    sg = wf._schedulable(gd, lin)
-    ctrl = schedule(sg, "pid", filter_tau=wf._schedule_filter(sg, "pid", plant))    # as the run schedules it
+    sg = stages.schedulable(gd, lin)
+    ctrl = schedule(sg, "pid", filter_tau=stages.schedule_filter(sg, "pid", plant))    # as the run schedules it
     return Loop(cfg, plant, specs, lin, gd, ctrl)
 
 
@@ -243,7 +243,7 @@ def test_motor_schedule_on_raw_load_pressure_limit_cycles(motor):
     held pressure trims step at the p_L midpoints, and the same load step grows into a limit
     cycle instead of decaying (the filtered schedule of the run is tested just below)."""
     assert motor.ctrl.schedule_tau > 0 and "p_L_f" in motor.ctrl.schedule
-    raw = schedule(wf._schedulable(motor.gd, motor.lin), "pid")
+    raw = schedule(stages.schedulable(motor.gd, motor.lin), "pid")
     assert raw.schedule_tau == 0 and "p_L" in raw.schedule
     x0 = float(motor.lin.positions[0])
     sc = make_scenario("load_step", force_step=10.0, signal="v_p", base=0.0, start=x0, duration=0.35,
@@ -264,7 +264,7 @@ def test_cylinder_position_schedule_between_grid_loads():
     raw["design"]["controllers"] = ["pid"]
     loop = _loop(parse_config(raw))
     assert loop.ctrl.schedule_tau > 0 and "p_L_f" in loop.ctrl.schedule
-    raw_ctrl = schedule(wf._schedulable(loop.gd, loop.lin), "pid")
+    raw_ctrl = schedule(stages.schedulable(loop.gd, loop.lin), "pid")
     assert raw_ctrl.schedule_tau == 0
     sc = make_scenario("step", start=0.25, base=0.25, size=5e-3, duration=1.0)   # load.force = 0: p_L ~ 0
     late = lambda res: res.x[res.t > 0.7, 0]                                      # noqa: E731

@@ -397,8 +397,9 @@ def test_implied_duration_constants_match_the_simulator_and_workflow():
     # the config layer counts an implied duration with the same figures the run uses
     import dataclasses
 
-    from servo_design import config, workflow
+    from servo_design import config
+    from servo_design.analysis import loops
     from servo_design.sim.scenarios import Scenario
     (dur,) = [f.default for f in dataclasses.fields(Scenario) if f.name == "duration"]
     assert config.DEFAULT_SCENARIO_S == dur
-    assert workflow.MAX_STEP_HORIZON_S is config.MAX_STEP_HORIZON_S
+    assert loops.MAX_STEP_HORIZON_S is config.MAX_STEP_HORIZON_S

@@ -26,7 +26,7 @@ import pytest
 import yaml
 
 from servo_design import outputs
-from servo_design.workflow import results_schema, validate_json
+from servo_design.results import results_schema, validate_json
 from test_hardening_base import strict_json, write_config
 
 TWO_POINTS = {"operating_grid.positions": ["200 mm", "300 mm"], "report.formats": ["html", "pdf"]}
@@ -215,7 +215,7 @@ def test_a_fallback_swap_killed_between_its_renames_is_repaired(project, tmp_pat
         assert out.is_dir() and not aside.exists()
     assert _tree(out) == before
     # and the fallback swap itself, with the exchange unavailable
-    monkeypatch.setattr(outputs, "_renameat2_exchange", lambda a, b: False)
+    monkeypatch.setattr(outputs.folder, "_renameat2_exchange", lambda a, b: False)
     new = tmp_path / ".new"
     new.mkdir()
     (new / "x").write_text("new")
@@ -227,7 +227,7 @@ def test_swap_uses_one_exchange_where_linux_has_it(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     a.mkdir(), b.mkdir()
     (a / "f").write_text("a"), (b / "f").write_text("b")
-    if not outputs._renameat2_exchange(a, b):
+    if not outputs.folder._renameat2_exchange(a, b):
         pytest.skip("RENAME_EXCHANGE is not available on this platform or file system")
     assert (a / "f").read_text() == "b" and (b / "f").read_text() == "a"
 

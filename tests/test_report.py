@@ -14,7 +14,9 @@ import re
 import numpy as np
 import pytest
 
-from servo_design import workflow as wf
+from servo_design.analysis import plant_figures
+from servo_design import points as pts
+from servo_design import results as res
 from servo_design.plant import HydraulicServoPlant
 from servo_design.report.plots import figure_jobs, make_figures
 from servo_design.report.render import fmt_num, metric_cells, render_html, render_report
@@ -36,7 +38,7 @@ def _loop(K=20.0, wh=2 * np.pi * 40, zh=0.2):
     cl = roots[np.argmin(np.abs(gains - 1))]
     t = np.linspace(0, 0.5, 200)
     y = 1 - np.exp(-K * t)
-    return wf.LoopData("pid", f, mag, ph, gm, 180 + ph[k], f[k], wh / 2 / np.pi, gains, roots,
+    return res.LoopData("pid", f, mag, ph, gm, 180 + ph[k], f[k], wh / 2 / np.pi, gains, roots,
                        np.array([0, *np.roots([1 / wh ** 2, 2 * zh / wh, 1])]), np.zeros(0), cl, t, y)
 
 
@@ -49,20 +51,20 @@ def _result(n_x=3, n_l=2, description=EVIL, fail_at=(1,)):
         for j in range(n_l):
             k = i * n_l + j
             failed = ["phase margin 50.0 deg < 60 deg"] if k in fail_at else []
-            de = wf.DesignEntry("pid", {"Kp": 10.0 + i, "Ki": 1.0 + j, "Kd": 0.0, "Tf": 0.0}, 8.0 + k,
+            de = res.DesignEntry("pid", {"Kp": 10.0 + i, "Ki": 1.0 + j, "Kd": 0.0, "Tf": 0.0}, 8.0 + k,
                                 50.0 if failed else 61.0 + k, 2.0 + 0.1 * k, 3.0 + 0.1 * k,
                                 {"rise_time_s": 0.05, "overshoot_pct": 1.0, "settling_time_s": 0.1},
                                 not failed, failed)
-            points.append(wf.PointEntry(k, (i, j), pos[i], loads[j], 1e7, 5e6, 0.0, 0.0, 40.0 + i, 0.1,
+            points.append(res.PointEntry(k, (i, j), pos[i], loads[j], 1e7, 5e6, 0.0, 0.0, 40.0 + i, 0.1,
                                         np.array([-1 + 250j, -1 - 250j, 0]), {"K_Qx_A": 1e-3},
                                         {"pid": de}))
     details = []
     for k in (0, n_x * n_l - 1):
-        d = wf.DetailPoint(k, points[k].grid_index, wf.point_label(points[k], "p_L"))
+        d = res.DetailPoint(k, points[k].grid_index, pts.point_label(points[k], "p_L"))
         d.loops["pid"] = _loop()
         t = np.linspace(0, 0.3, 100)
         x0 = points[k].x_p
-        d.traces.append(wf.ScenarioTrace("pid", "step", "step +5.0 mm", t, x0 + 0.005 * (1 - np.exp(-20 * t)),
+        d.traces.append(res.ScenarioTrace("pid", "step", "step +5.0 mm", t, x0 + 0.005 * (1 - np.exp(-20 * t)),
                                          np.full_like(t, x0 + 0.005), x0 + 0.005 * (1 - np.exp(-21 * t)),
                                          t * 0 + 1e7, t * 0 + 5e6, 0.1 * np.exp(-20 * t),
                                          {"rise_time_s": 0.11, "overshoot_pct": 0.0, "cavitation": False,
@@ -72,13 +74,13 @@ def _result(n_x=3, n_l=2, description=EVIL, fail_at=(1,)):
              "Ki": np.array([[1.0 + j for j in range(n_l)]] * n_x)}
     specs = [{"key": "phase_margin", "label": "Phase margin", "target": 60.0, "unit": "deg", "kind": "min"},
              {"key": "gain_margin", "label": "Gain margin", "target": 6.0, "unit": "dB", "kind": "min"}]
-    return wf.RunResult(
+    return res.RunResult(
         name="synthetic", description=description, config_sha256="0" * 64, created="2026-01-01T00:00:00+00:00",
         versions={"servo-design": "0", "control": "0", "numpy": "0", "scipy": "0"}, parameters={},
-        parameter_table=wf.parameter_table(plant), derived=wf._derived(plant),
+        parameter_table=plant_figures.parameter_table(plant), derived=plant_figures.derived_figures(plant),
         grid={"positions": pos, "loads": loads}, load_axis="p_L", specs=specs, controllers=["pid"],
         points=points, schedules={"pid": sched}, between_points={}, details=details,
-        curves=wf.physics_curves(plant), warnings=["pipeline rule: <line> too long"], timings={"design": 1.0},
+        curves=plant_figures.physics_curves(plant), warnings=["pipeline rule: <line> too long"], timings={"design": 1.0},
         scenarios=[{"type": "step", "size": 0.005}], detail_rule="test")
 
 

@@ -17,6 +17,9 @@ import numpy as np
 import pytest
 
 from servo_design import workflow as wf
+from servo_design.outputs import write
+from servo_design import points
+from servo_design import results as res
 
 TINY = """
 name: tiny-axis
@@ -83,7 +86,7 @@ def test_results_json_validates_against_the_schema(done):
     _, out = done
     text = (out / "results.json").read_text(encoding="utf-8")
     doc = json.loads(text, parse_constant=lambda c: pytest.fail(f"non-finite {c} in results.json"))
-    assert wf.validate_json(doc, wf.results_schema()) == []
+    assert res.validate_json(doc, res.results_schema()) == []
     assert doc["provenance"]["versions"]["control"] == __import__("control").__version__
     assert len(doc["provenance"]["config_sha256"]) == 64
     assert len(doc["operating_points"]) == 4
@@ -91,7 +94,7 @@ def test_results_json_validates_against_the_schema(done):
     bad = json.loads(text)
     bad["operating_points"][0]["x_p"] = "0.1"
     del bad["provenance"]["versions"]["scipy"]
-    errs = wf.validate_json(bad, wf.results_schema())
+    errs = res.validate_json(bad, res.results_schema())
     assert any("operating_points[0].x_p" in e for e in errs)
     assert any("scipy" in e for e in errs)
 
@@ -189,7 +192,7 @@ def test_failed_run_keeps_the_earlier_report_and_leaves_nothing(done, monkeypatc
         raise RuntimeError("renderer exploded")
     monkeypatch.setattr(rp, "render_report", boom)
     with pytest.raises(RuntimeError, match="exploded"):
-        wf.write_outputs(res, out)
+        write.write_outputs(res, out)
     assert {n: (out / n).read_bytes() for n in OUTPUTS} == before
     assert sorted(os.listdir(out.parent)) == ["tiny-axis"]
 
@@ -199,15 +202,15 @@ def test_failed_first_run_leaves_no_folder(done, tmp_path, monkeypatch, no_figur
     import servo_design.report as rp
     monkeypatch.setattr(rp, "render_report", lambda *a, **k: (_ for _ in ()).throw(OSError("disk full")))
     with pytest.raises(OSError):
-        wf.write_outputs(res, tmp_path / "new")
+        write.write_outputs(res, tmp_path / "new")
     assert os.listdir(tmp_path) == []
 
 
 def test_rerun_replaces_the_report(done, tmp_path, no_figures):
     res, out = done
     target = tmp_path / "again"
-    wf.write_outputs(res, target, formats=("html", "pdf"))
-    wf.write_outputs(res, target, formats=("html",))      # an earlier output, unchanged: replaced whole
+    write.write_outputs(res, target, formats=("html", "pdf"))
+    write.write_outputs(res, target, formats=("html",))      # an earlier output, unchanged: replaced whole
     assert not (target / "report.pdf").exists() and (target / "report.html").exists()
     assert sorted(os.listdir(tmp_path)) == ["again"]
 
@@ -216,17 +219,17 @@ def test_rerun_refuses_a_folder_with_a_foreign_file(done, tmp_path, no_figures):
     from servo_design.outputs import OutputFolderError
     res, _ = done
     target = tmp_path / "again"
-    wf.write_outputs(res, target, formats=("html",))
+    write.write_outputs(res, target, formats=("html",))
     (target / "stale.txt").write_text("a note of mine")
     with pytest.raises(OutputFolderError, match="entries servo-design did not write: stale.txt"):
-        wf.write_outputs(res, target, formats=("html",))
+        write.write_outputs(res, target, formats=("html",))
     assert (target / "stale.txt").read_text() == "a note of mine"
     assert sorted(os.listdir(tmp_path)) == ["again"]
 
 
 def test_sanitize_replaces_non_finite_values():
     w = []
-    out = wf.sanitize({"a": [1.0, float("nan")], "b": {"c": np.float64(np.inf)}, "d": np.int64(3)}, w)
+    out = res.sanitize({"a": [1.0, float("nan")], "b": {"c": np.float64(np.inf)}, "d": np.int64(3)}, w)
     assert out == {"a": [1.0, None], "b": {"c": None}, "d": 3}
     assert len(w) == 2 and "a[1]" in w[0]
     assert json.dumps(out, allow_nan=False)
@@ -234,27 +237,27 @@ def test_sanitize_replaces_non_finite_values():
 
 def test_detail_point_rule():
     pos, loads = np.arange(9.0), np.arange(5.0)
-    idx, rule = wf.select_detail_points("all", pos, loads)
+    idx, rule = points.select_detail_points("all", pos, loads)
     assert idx == [0, 4, 40, 44, 22] and "corners" in rule
-    assert wf.select_detail_points("all", pos[:2], loads[:3])[0] == list(range(6))
-    assert wf.select_detail_points([(0, 1), (8, 4)], pos, loads)[0] == [1, 44]
-    assert wf.select_detail_points([(0.2, 3.9)], pos, loads)[0] == [4]
-    assert wf.select_detail_points(None, pos, loads, mode="none")[0] == []
+    assert points.select_detail_points("all", pos[:2], loads[:3])[0] == list(range(6))
+    assert points.select_detail_points([(0, 1), (8, 4)], pos, loads)[0] == [1, 44]
+    assert points.select_detail_points([(0.2, 3.9)], pos, loads)[0] == [4]
+    assert points.select_detail_points(None, pos, loads, mode="none")[0] == []
     with pytest.raises(ValueError, match="within the 9 x 5 grid"):
-        wf.select_detail_points([(9, 0)], pos, loads)
+        points.select_detail_points([(9, 0)], pos, loads)
 
 
 def test_output_paths_stay_in_the_folder(tmp_path):
     with pytest.raises(ValueError, match="inside"):
-        wf._confined(tmp_path, "../escape.txt")
-    assert wf._confined(tmp_path, "results.json") == (tmp_path / "results.json").resolve()
+        write.confined(tmp_path, "../escape.txt")
+    assert write.confined(tmp_path, "results.json") == (tmp_path / "results.json").resolve()
 
 
 def test_failed_spec_texts_map_to_keys():
-    keys = wf.failed_keys(["phase margin 50.0 deg < 60 deg", "sampled at 0.001 s: gain margin 3 dB < 6 dB",
+    keys = res.failed_keys(["phase margin 50.0 deg < 60 deg", "sampled at 0.001 s: gain margin 3 dB < 6 dB",
                            "closed loop unstable (largest pole real part 3)", "something new"])
     assert keys == ["phase_margin", "gain_margin", "stability", "other"]
-    assert not math.isnan(wf.SCHEMA_VERSION.count("."))
+    assert not math.isnan(res.SCHEMA_VERSION.count("."))
 
 
 def test_benchmark_script_smoke(capsys):

@@ -1,4 +1,4 @@
-"""Figures of the design report, drawn from a :class:`~servo_design.workflow.RunResult`.
+"""Figures of the design report, drawn from a :class:`~servo_design.results.RunResult`.
 
 Every function here only reads result data (no simulation, no design, no
 physics): the workflow evaluated every curve already. Figures are RGB PNG

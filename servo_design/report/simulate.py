@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from ..simulation import DISPLAY, FIGURES, SimulationRun, error_text, trajectory_columns
-from ..workflow import CONTROLLER_LABELS
+from ..results import CONTROLLER_LABELS
 
 
 def _display(run: SimulationRun, signal: str) -> tuple[str, float]:

@@ -11,8 +11,12 @@ from __future__ import annotations
 import csv
 import math
 from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from ..results import PointEntry
 
 
 def _check_positive(where: str, value: float) -> None:
@@ -343,3 +347,127 @@ def make_scenario(type: str, **si_kwargs) -> Scenario:
         raise ValueError(f"scenario {type!r}: unknown parameter(s) {', '.join(unknown)}: expected some of "
                          f"{', '.join(sorted(known))}")
     return cls(**si_kwargs)
+
+
+# =============================================================================
+# Config scenarios at a grid point
+# =============================================================================
+def scenario_kwargs(sc: dict, p: PointEntry, plant, horizon: float = 0.3) -> dict:
+    """Config scenario (SI) -> make_scenario keywords, started at the point's position and load."""
+    typ = sc["type"]
+    kw: dict[str, Any] = {"start": float(sc.get("position", p.x_p)),
+                          "load_force": float(p.F_ext - plant.load.force)}
+    if "duration" in sc:
+        kw["duration"] = float(sc["duration"])
+    t0 = sc.get("time")
+    if typ == "step":
+        size = float(sc["size"])
+        kw.update(size=abs(size), direction="extend" if size >= 0 else "retract")
+        if t0 is not None:
+            kw["t_step"] = float(t0)
+        # a large step is slewed by the valve: give it the travel time at full opening twice over
+        from ..physics.valve import no_load_velocity
+        a_a, _ = plant.areas
+        v_max = float(no_load_velocity(plant.valve.rated_flow, plant.valve.rated_pressure_drop, a_a,
+                                       plant.area_ratio, plant.supply.pressure, plant.supply.tank_pressure,
+                                       size >= 0))
+        slew = 2.0 * abs(size) / v_max if v_max > 0 else 0.0
+        kw.setdefault("duration", kw.get("t_step", 0.0) + max(horizon, slew))
+    elif typ in REFERENCE_STEPS:
+        size = float(sc["size"])
+        sig = REFERENCE_STEPS[typ]
+        kw.update(size=abs(size), direction="extend" if size >= 0 else "retract", signal=sig,
+                  base=signal_at_rest(plant, p, sig))
+        if t0 is not None:
+            kw["t_step"] = float(t0)
+        kw.setdefault("duration", kw.get("t_step", 0.0) + horizon)
+        typ = "step"
+    elif typ == "load_step":
+        kw["force_step"] = float(sc["force"])
+        kw["t_step"] = float(t0) if t0 is not None else 0.1 * horizon
+        kw.setdefault("duration", kw["t_step"] + horizon)
+    elif typ == "ramp":
+        v = float(sc["velocity"])
+        kw.update(rate=v, ramp_time=abs(float(sc["distance"]) / v) if v else None)
+        if t0 is not None:
+            kw["t_start"] = float(t0)
+    elif typ == "sine":
+        kw.update(amplitude=float(sc["amplitude"]), frequency=float(sc["frequency"]))
+    else:
+        kw.update({k: v for k, v in sc.items() if k not in ("type", "position", "time")})
+    return kw
+
+
+def sensor_from_config(sensor: dict | None):
+    """(Sensor, seed) for the simulator from the config's ``verification.sensor`` (SI)."""
+    from .closed_loop import Sensor
+    s = dict(sensor or {})
+    pn = float(s.get("pressure_noise", 0.0) or 0.0)
+    noise = {"x_p": float(s.get("position_noise", 0.0) or 0.0), "v_p": float(s.get("velocity_noise", 0.0) or 0.0),
+             "p_A": pn, "p_B": pn, "p_L": pn}
+    quant = {"x_p": float(s.get("position_resolution", 0.0) or 0.0)}
+    sensor_obj = Sensor(noise_std={k: v for k, v in noise.items() if v > 0},
+                        quantization={k: v for k, v in quant.items() if v > 0})
+    return sensor_obj, int(s.get("seed", 0) or 0)
+
+
+def signal_at_rest(plant, p: PointEntry, signal: str) -> float:
+    """Value of a controlled signal at the point's rest state (the reference before a step)."""
+    if signal == "v_p":
+        return 0.0
+    if signal == "p_L":
+        return float(p.p_L)
+    from ..plant import environment_force
+    return float(environment_force(p.x_p, 0.0, plant.theta))
+
+
+#: Step scenarios of the non-position loops -> the signal their reference is in.
+REFERENCE_STEPS = {"velocity_step": "v_p", "speed_step": "v_p", "force_step": "F_L", "pressure_step": "p_L"}
+
+
+def scenario_for(scenario: dict, p: PointEntry, plant, horizon: float = 0.3, signal: str = "x_p"):
+    """The simulator's Scenario of a config scenario at point ``p`` of a loop on ``signal``.
+
+    Loop-signal steps become steps of that signal; a load step or hold of a velocity, force or
+    pressure loop holds the loop's own reference at its rest value.
+    """
+    from .closed_loop import make_scenario
+    kw = scenario_kwargs(scenario, p, plant, horizon=horizon)
+    if scenario["type"] in ("load_step", "hold") and signal != "x_p":
+        kw.update(signal=signal, base=signal_at_rest(plant, p, signal))
+    return make_scenario("step" if scenario["type"] in REFERENCE_STEPS else scenario["type"], **kw)
+
+
+def jsonable(v):
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def scenario_label(s: dict, motor: bool = False) -> str:
+    """Short human label of a scenario dict (SI floats); ``motor``: angles and torques."""
+    typ = s.get("type", "?")
+    if typ == "step" and motor:
+        return f"step {float(s.get('size', 0.0)) * 180 / np.pi:+.1f} deg"
+    if typ == "step":
+        return f"step {float(s.get('size', 0.0)) * 1e3:+.1f} mm"
+    if typ == "load_step" and motor:
+        return f"load-torque step {float(s.get('force', 0.0)):+.3g} N m"
+    if typ == "load_step":
+        return f"load step {float(s.get('force', 0.0)) / 1e3:+.1f} kN"
+    if typ == "velocity_step":
+        return f"velocity step {float(s.get('size', 0.0)) * 1e3:+.0f} mm/s"
+    if typ == "speed_step":
+        return f"speed step {float(s.get('size', 0.0)) * 60 / (2 * np.pi):+.0f} rpm"
+    if typ == "force_step":
+        return f"force step {float(s.get('size', 0.0)) / 1e3:+.2f} kN"
+    if typ == "pressure_step":
+        return f"pressure step {float(s.get('size', 0.0)) / 1e5:+.1f} bar"
+    if typ == "ramp":
+        return f"ramp {float(s.get('velocity', 0.0)) * 1e3:+.0f} mm/s"
+    if typ == "sine":
+        return f"sine {float(s.get('amplitude', 0.0)) * 1e3:.1f} mm, {float(s.get('frequency', 0.0)):g} Hz"
+    if typ == "chirp":
+        return (f"chirp {float(s.get('amplitude', 0.0)) * 1e3:.1f} mm, {float(s.get('f0', 0.0)):g} ... "
+                f"{float(s.get('f1', 0.0)):g} Hz")
+    return str(typ).replace("_", " ")

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import margins as mgn
+from .. import margins as mgn
 
 #: Relative tolerance on a closed-loop pole at the stability boundary: a pressure-level
 #: mode of a zero-leakage critical-centre valve at rest is a pure, uncontrollable

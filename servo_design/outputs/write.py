@@ -1,0 +1,144 @@
+"""Writing a run's outputs (results.json, models, controllers, gains, figures, report) into a
+fresh folder that :func:`servo_design.outputs.folder.atomic_folder` swaps into place.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ..progress import StageTimer
+from ..results import RunResult, dedupe, sanitize
+
+
+OUTPUT_FILES = ("results.json", "linear_models.npz", "linear_models.mat", "gains.csv")
+
+
+def write_outputs(result: RunResult, out_dir: str | os.PathLike, formats: Sequence[str] = ("html", "pdf"),
+                  timer: StageTimer | None = None) -> Path:
+    """Write every output into a temporary sibling of ``out_dir``, then swap it into place.
+
+    :func:`servo_design.outputs.atomic_folder`: ``out_dir`` is checked first
+    (it may hold only what an earlier run wrote, unchanged), the new folder
+    gets a manifest and replaces it in one atomic step; on any failure the
+    temporary folder is removed and ``out_dir`` is untouched.
+    """
+    from .folder import atomic_folder, check_target
+    out = check_target(out_dir, option="output folder")
+    with atomic_folder(out, kind="run") as tmp:
+        _write_all(result, tmp, formats, timer or StageTimer())
+    return out
+
+
+def _nonfinite_summary(paths: list[str]) -> list[str]:
+    """One warning per kind of non-finite value (indices folded), instead of one per value."""
+    import re
+    groups: dict[str, int] = {}
+    for p in paths:
+        key = re.sub(r"\[\d+\]", "[*]", p.split(" = ")[0].replace("results.json: ", ""))
+        groups[key] = groups.get(key, 0) + 1
+    out = []
+    for key, n in groups.items():
+        places = f"{n} place{'s' if n > 1 else ''}"
+        if key.endswith(("settling_time_s", "rise_time_s", "overshoot_pct")):
+            # step figures of a run that did not settle in its simulated time, or of a scenario
+            # that has none (a load step has no rise or overshoot): no number exists
+            out.append(f"results.json: {key} is undefined or not reached within the simulated time at {places} "
+                       "(null)")
+        else:
+            out.append(f"results.json: {key} is not finite (NaN/inf) at {places}; written as null")
+    return out
+
+
+def confined(folder: Path, name: str) -> Path:
+    """``folder/name``, refusing any name that would leave ``folder``."""
+    p = (folder / name).resolve()
+    if folder.resolve() not in p.parents:
+        raise ValueError(f"output path {name!r}: expected a path inside {folder}")
+    return p
+
+
+def _write_all(result: RunResult, folder: Path, formats, timer: StageTimer) -> None:
+    from .. import report
+    from ..report import plots
+    figdir = confined(folder, "figures")
+    figdir.mkdir()
+    with timer("figures"):
+        figures = plots.make_figures(result, figdir)
+    nonfinite: list[str] = []
+    clean = sanitize(result.to_json(), nonfinite)
+    warnings = list(result.warnings) + _nonfinite_summary(nonfinite)
+    clean["warnings"] = dedupe(warnings)
+    result.warnings = clean["warnings"]
+    with timer("results.json, models, gains"):
+        with open(confined(folder, "results.json"), "w", encoding="utf-8") as fh:
+            json.dump(clean, fh, indent=1, allow_nan=False)
+        _write_models(result, folder)
+        _write_gains_csv(result, confined(folder, "gains.csv"))
+    for f in formats:
+        with timer(f"report {f}"):
+            report.render_report(result, figures, folder, formats=(f,))
+    # run timings vary from run to run: beside results.json, so that it stays byte-identical
+    with open(confined(folder, "timings.json"), "w", encoding="utf-8") as fh:
+        json.dump(sanitize({**dict(result.timings), **dict(timer.times)}), fh, indent=1, allow_nan=False)
+
+
+def _write_models(result: RunResult, folder: Path) -> None:
+    lin = result.linear_grid
+    if lin is None:
+        return
+    lin = with_measured_outputs(lin, result)
+    ctrl = {k: v for arrays in result.controller_exports.values() for k, v in arrays.items()}
+    lin.save_npz(confined(folder, "linear_models.npz"))
+    lin.save_mat(confined(folder, "linear_models.mat"), extra=ctrl)
+    if ctrl:
+        np.savez_compressed(confined(folder, "controllers.npz"), **ctrl)
+
+
+def with_measured_outputs(lin, result: RunResult):
+    """The grid with a C/D row for every signal a controller measures (x_p first), named in ``outputs``."""
+    names = list(lin.outputs)
+    for arrays in result.controller_exports.values():
+        for s in arrays[next(k for k in arrays if k.endswith("_inputs"))][1:]:
+            if str(s) not in names:
+                names.append(str(s))
+    if names == list(lin.outputs):
+        return lin
+    from ..linearization import Scaling
+    n = lin.A.shape[-1]
+    rows, scales = [], []
+    for s in names:
+        if s in lin.outputs:
+            k = list(lin.outputs).index(s)
+            rows.append(lin.C[..., k, :]), scales.append(lin.scaling.y[k])
+        elif s in lin.states:
+            k = list(lin.states).index(s)
+            rows.append(np.broadcast_to(np.eye(n)[k], lin.A.shape[:2] + (n,))), scales.append(lin.scaling.x[k])
+        else:           # p_L, F_L, p_S: the grid's signal rows, scaled as pressures or forces
+            rows.append(np.broadcast_to(np.asarray(lin.rows[s], float), lin.A.shape[:2] + (n,)))
+            scales.append(lin.scaling.u[1] if s == "F_L" else lin.scaling.x[list(lin.states).index("p_A")])
+    C = np.stack(rows, axis=-2)
+    D = np.zeros(C.shape[:-1] + (lin.B.shape[-1],))
+    import dataclasses
+    return dataclasses.replace(lin, C=C, D=D, outputs=tuple(names),
+                               scaling=Scaling(lin.scaling.x, lin.scaling.u, np.asarray(scales, float)),
+                               y0=None, _cache={})
+
+
+def _write_gains_csv(result: RunResult, path: Path) -> None:
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        load_col = "p_L_Pa" if result.load_axis == "p_L" else "F_ext_N"
+        w.writerow(["controller", "index", "i", "j", "x_p_m", load_col, "gain", "value"])
+        for c in result.controllers:
+            for p in result.points:
+                d = p.designs.get(c)
+                if d is None:
+                    continue
+                load = p.p_L if result.load_axis == "p_L" else p.F_ext
+                for k, v in d.gains.items():
+                    w.writerow([c, p.index, p.grid_index[0], p.grid_index[1], repr(p.x_p), repr(load), k, repr(v)])
