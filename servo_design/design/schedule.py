@@ -21,6 +21,7 @@ from ..controller import DiscreteController, grid_weights
 from . import pid as _pid
 from . import statefeedback as _sf
 from .models import LinearPoint
+from . import smoothing as _sm
 from .specs import DesignSpecs, margin_failures, shown
 
 METHODS = ("pid", "pi", "p", "lqi", "lqr", "state_feedback")
@@ -85,6 +86,8 @@ def _output_rows(grid, states, n):
 
 
 def _grid_data(grid) -> _GridData:
+    if isinstance(grid, _GridData):
+        return grid
     A = np.asarray(grid.A, float)
     if A.ndim != 4:
         raise ValueError(f"grid.A of shape {A.shape}: expected (n_x, n_p, n, n)")
@@ -234,6 +237,10 @@ class MethodGrid:
     crossings, crossings_discrete : list of list of list of margins.Crossing
         Every gain and phase crossover per point ``[i][j]``, continuous and sampled loop.
     failed : dict of (i, j) to list of str
+    gain_jumps : dict of str to float
+        Per gain (tuning knobs such as ``b`` or ``R_scale`` left out, :data:`TUNING_KNOBS`) the
+        largest change between neighbouring grid points relative to that gain's largest
+        |value| on the grid (:func:`smoothing.gain_jumps`) [-].
     """
 
     method: str
@@ -256,6 +263,7 @@ class MethodGrid:
     Bd_one: np.ndarray = None
     crossings: list = None
     crossings_discrete: list = None
+    gain_jumps: dict = field(default_factory=dict)
 
     @property
     def meets_specs(self) -> np.ndarray:
@@ -272,6 +280,12 @@ class MethodGrid:
         aw = np.zeros(self.Ad.shape[-1])
         aw[0 if self.method in ("pi", "pid") else -1] = min(1.0, sample_time * 10.0)
         return aw
+
+    def neighbour_gains(self, i, j) -> list[dict]:
+        """The gains of the grid neighbours of point (i, j), as :func:`design_point` takes them."""
+        n1, n2 = self.u_offset.shape
+        return [{k: float(v[a, b]) for k, v in self.gains.items()}
+                for a, b in ((i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1)) if 0 <= a < n1 and 0 <= b < n2]
 
     def one_columns(self):
         """(Bd, Dd) with the trim offsets appended as the column of the constant input "one"."""
@@ -625,6 +639,27 @@ def _sequential_pick(n_cand, evaluate, N):
     return pick
 
 
+def _choose(n_cand, evaluate, shape, gains_of, neighbours=None):
+    """Per point the candidate of a smooth schedule (:mod:`.smoothing`): every candidate checked
+    at every point (``evaluate(k, idx)`` as for :func:`_sequential_pick`), then the best tier
+    at each point, the fewest sign changes against the neighbours and the least change.
+
+    ``neighbours`` (a one-point grid only): the chosen gains of the point's neighbours in the
+    full grid (:meth:`MethodGrid.neighbour_gains`), so that the point's design is the grid's.
+    """
+    N = int(np.prod(shape))
+    every = np.arange(N)
+    masks = [evaluate(k, every) for k in range(n_cand)]
+    t = _sm.tiers(*(np.stack([m_[q] for m_ in masks]) for q in range(3)))
+    if neighbours is None:
+        return _sm.smooth_pick(t, gains_of, shape)
+    if N != 1:
+        raise ValueError(f"neighbours: given for a grid of {N} points: expected a single point")
+    G = [gains_of(k) for k in range(n_cand)]
+    cand = {g: np.array([float(np.ravel(Gk[g])[0]) for Gk in G]) for g in G[0]}
+    return np.array([_sm.pick_point(t[:, 0], cand, list(neighbours))])
+
+
 def _failures(m, specs, label=""):
     """Spec failure strings per point from batched margins (:func:`specs.margin_failures`:
     stable, |PM|, |GM_dB| and Ms; bandwidth and the lowest gain crossover), unrounded, no tolerance."""
@@ -686,7 +721,7 @@ def _pressure_signals(measured):
 
 
 def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto", setpoint_weight="auto",
-              derivative_weight=0.0):
+              derivative_weight=0.0, neighbours=None):
     n1, n2, n, _ = g.A.shape
     N = n1 * n2
     T = np.diag(g.scales)
@@ -850,7 +885,11 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
         cd = cands[k]
         return _check_candidate(g, cd["mats"], cd["mats_d"], meas, specs, idx, cd["horizon"][idx],
                                 fast=cd["fast"][idx], settling_limit=cd["ts_limit"][idx])
-    pick = _sequential_pick(len(betas), evaluate, N)
+    def gains_of(k):
+        if k not in cands:
+            cands[k] = candidate(betas[k])
+        return {g_: np.asarray(cands[k]["gains"][g_], float).reshape(N) for g_ in ("Kp", "Ki", "Kd", "Tf")}
+    pick = _choose(len(betas), evaluate, (n1, n2), gains_of, neighbours)
     for k in set(pick.tolist()):
         if k not in cands:
             cands[k] = candidate(betas[k])
@@ -928,7 +967,7 @@ KALMAN_Q = 0.05 ** 2
 KALMAN_R = {"x_p": 1e-5, "p_A": 1e-3, "p_B": 1e-3, "p_L": 1.4e-3, "v_p": 1e-3, "x_v": 1e-3, "v_v": 1e-3}
 
 
-def _sf_grid(g: _GridData, specs, method, discretization, Q=None, R=None, reference_weight=0.0):
+def _sf_grid(g: _GridData, specs, method, discretization, Q=None, R=None, reference_weight=0.0, neighbours=None):
     """LQR / LQI / pole placement designed in discrete time at the sample time.
 
     ZOH-sampled scaled plant; gains from the discrete Riccati equation (Bryson weights
@@ -1058,7 +1097,15 @@ def _sf_grid(g: _GridData, specs, method, discretization, Q=None, R=None, refere
     def evaluate(k, idx):
         c_ = make(order[k])
         return _check_candidate(g, c_["mats"], c_["mats_d"], meas, specs, idx, horizon)
-    pk = _sequential_pick(len(order), evaluate, N)
+    def gains_of(k):
+        c_ = make(order[k])
+        out_ = {f"K_{s_}": c_["Kx"][:, q] / g.scales[q] for q, s_ in enumerate(g.states)}
+        if integral:
+            out_["K_i"] = c_["Kq"] / dt / s_ctl
+        else:
+            out_["k_r"] = c_["kr"] / s_ctl
+        return out_
+    pk = _choose(len(order), evaluate, (n1, n2), gains_of, neighbours)
     pick = np.asarray(order)[pk]
     for k in set(pick.tolist()):
         make(k)
@@ -1138,7 +1185,7 @@ SF_CANDIDATES = tuple((bm, zd) for zd in (0.3, 0.5, 0.7) for bm in (0.8, 1.2, 1.
 
 def design_grid(grid, specs: DesignSpecs = DesignSpecs(), methods=("pid", "lqi", "state_feedback"),
                 discretization=None, Q=None, R=None, pressure_feedback="auto", setpoint_weight=1.0,
-                derivative_weight=1.0, reference_weight="auto") -> GridDesign:
+                derivative_weight=1.0, reference_weight="auto", neighbours=None) -> GridDesign:
     """Design every method at every grid point, analyse each loop (continuous and sampled).
 
     Parameters
@@ -1165,6 +1212,12 @@ def design_grid(grid, specs: DesignSpecs = DesignSpecs(), methods=("pid", "lqi",
     derivative_weight : float
         Weight c of the reference in the derivative path (default 1, same reason; 0 puts
         the derivative on the measurement for an unscheduled controller).
+    neighbours : dict of str to list of dict, optional
+        Per method, the chosen gains of the neighbours of a *one-point* grid in a larger grid
+        (:meth:`MethodGrid.neighbour_gains`): the point's candidate is then chosen as the
+        larger grid chooses it, so one point's design is reproduced alone
+        (:func:`design_point`). Without it every grid is smoothed on its own
+        (:mod:`servo_design.design.smoothing`).
     reference_weight : "auto", float or None
         LQI and pole placement: weight b in [0, 1] of the feed-forward ``K_xp r`` of the
         I-PD structure (0: the reference enters through the integrator only, so r -> x_p
@@ -1185,7 +1238,7 @@ def design_grid(grid, specs: DesignSpecs = DesignSpecs(), methods=("pid", "lqi",
         Spec failures of a point are in ``design[method].failed`` and :meth:`GridDesign.report`,
         never raised.
     """
-    g = _for_loop(_grid_data(grid), specs)
+    g = grid if isinstance(grid, _GridData) else _for_loop(_grid_data(grid), specs)
     out = {}
     for method in methods:
         if method not in METHODS:
@@ -1193,27 +1246,12 @@ def design_grid(grid, specs: DesignSpecs = DesignSpecs(), methods=("pid", "lqi",
         disc = discretization or ("tustin" if method in ("pid", "pi", "p") else "zoh")
         if method in ("pid", "pi", "p"):
             meas, gains, (A, B, C, D), u0, info = _pid_grid(g, specs, method, disc, pressure_feedback,
-                                                            setpoint_weight, derivative_weight)
+                                                            setpoint_weight, derivative_weight,
+                                                            _neighbours_of(neighbours, method))
         else:
-            rw = reference_weight
-            if isinstance(rw, str):
-                if rw != "auto":
-                    raise ValueError(f"reference_weight = {rw!r}: expected 'auto', a float in [0, 1] or None")
-                # I-PD only where a schedule cannot step: with several grid positions the held
-                # trim x_p0 changes at the midpoints and K_xp (x_p - x_p0) would jump there;
-                # likewise any controlled signal whose trim varies over the grid (p_L of a
-                # pressure loop); a velocity loop at rest has v_p0 = 0 at every point
-                y0 = _trims(g, (specs.controlled,))[..., 0]
-                s_c = _sf._signal_scale(_point(g, 0, 0), specs.controlled)
-                constant_trim = bool(np.ptp(y0) <= 1e-9 * s_c)
-                single_position = np.asarray(g.coords[0]).size == 1
-                ipd = single_position if specs.loop == "position" else constant_trim
-                rw = 0.0 if (method == "state_feedback" and ipd) else None
-            elif rw is not None and rw != 0 and specs.controlled not in g.states:
-                raise ValueError(f"reference_weight = {rw!r}: the feed-forward b K r of the I-PD form needs the "
-                                 f"controlled signal as a state; {specs.controlled!r} of the {specs.loop} loop is "
-                                 "not one: expected 0, None or 'auto'")
-            meas, gains, (A, B, C, D), u0, info = _sf_grid(g, specs, method, disc, Q, R, rw)
+            rw = _reference_weight(g, specs, method, reference_weight)
+            meas, gains, (A, B, C, D), u0, info = _sf_grid(g, specs, method, disc, Q, R, rw,
+                                                           _neighbours_of(neighbours, method))
         ctl = meas.index(specs.controlled)
         if info.get("discrete") is not None:
             Ad, Bd, Cd, Dd = info.pop("discrete")           # designed in discrete time (A..D: its Tustin inverse)
@@ -1233,9 +1271,81 @@ def design_grid(grid, specs: DesignSpecs = DesignSpecs(), methods=("pid", "lqi",
                                  Ad=Ad, Bd=Bd, Cd=Cd, Dd=Dd, u_offset=u_off, margins=m, margins_discrete=md,
                                  failed=failed, info=dict(info, discretization=disc if method in ("pid", "pi", "p")
                                                           else "designed in discrete time"),
-                                 w0=w0, Bd_one=b_one, crossings=cr, crossings_discrete=cr_d)
+                                 w0=w0, Bd_one=b_one, crossings=cr, crossings_discrete=cr_d,
+                                 gain_jumps=_sm.gain_jumps({k: v for k, v in gains.items() if k not in TUNING_KNOBS}))
     return GridDesign(specs=specs, coords=tuple(np.asarray(c, float) for c in g.coords),
                       axis_names=g.axis_names, methods=out, grid=grid)
+
+
+#: Entries of ``MethodGrid.gains`` that are tuning knobs, not gains: no jump is reported for them.
+TUNING_KNOBS = ("b", "c", "integral_cap", "w_hp", "Q_integral_scale", "R_scale", "bandwidth_scale",
+                "hydraulic_damping")
+
+
+def _reference_weight(g: _GridData, specs, method, rw):
+    """The I-PD weight b of LQI / pole placement on grid ``g`` ("auto" resolved), or None (error form)."""
+    if isinstance(rw, str):
+        if rw != "auto":
+            raise ValueError(f"reference_weight = {rw!r}: expected 'auto', a float in [0, 1] or None")
+        # I-PD only where a schedule cannot step: with several grid positions the held
+        # trim x_p0 changes at the midpoints and K_xp (x_p - x_p0) would jump there;
+        # likewise any controlled signal whose trim varies over the grid (p_L of a
+        # pressure loop); a velocity loop at rest has v_p0 = 0 at every point
+        y0 = _trims(g, (specs.controlled,))[..., 0]
+        s_c = _sf._signal_scale(_point(g, 0, 0), specs.controlled)
+        constant_trim = bool(np.ptp(y0) <= 1e-9 * s_c)
+        single_position = np.asarray(g.coords[0]).size == 1
+        ipd = single_position if specs.loop == "position" else constant_trim
+        return 0.0 if (method == "state_feedback" and ipd) else None
+    if rw is not None and rw != 0 and specs.controlled not in g.states:
+        raise ValueError(f"reference_weight = {rw!r}: the feed-forward b K r of the I-PD form needs the "
+                         f"controlled signal as a state; {specs.controlled!r} of the {specs.loop} loop is "
+                         "not one: expected 0, None or 'auto'")
+    return rw
+
+
+def _neighbours_of(neighbours, method):
+    if neighbours is None:
+        return None
+    if not isinstance(neighbours, dict):
+        raise ValueError(f"neighbours = {type(neighbours).__name__}: expected a dict of method -> list of "
+                         "gain dicts")
+    nb = neighbours.get(method)
+    return None if nb is None else list(nb)
+
+
+def design_point(grid, i: int, j: int, specs: DesignSpecs = DesignSpecs(), method: str = "pid",
+                 neighbours=(), **kwargs) -> MethodGrid:
+    """The design of one grid point alone, as :func:`design_grid` makes it on the whole grid.
+
+    Parameters
+    ----------
+    grid : LinearGrid-like
+        The grid the point belongs to: the point's plant is ``(i, j)``; the grid decides only
+        what :func:`design_grid` decides from the whole grid (the "auto" reference form).
+    neighbours : sequence of dict
+        The chosen gains of the point's neighbours (:meth:`MethodGrid.neighbour_gains` of the
+        grid design); empty: a point without neighbours.
+    **kwargs
+        As for :func:`design_grid` (``reference_weight``, ``pressure_feedback``, ...).
+
+    Returns
+    -------
+    MethodGrid
+        A one-point (1, 1) grid design of ``method``.
+    """
+    import dataclasses
+    g = _for_loop(_grid_data(grid), specs)
+    n1, n2 = g.A.shape[:2]
+    if not (0 <= i < n1 and 0 <= j < n2):
+        raise ValueError(f"grid index ({i}, {j}): expected within shape {(n1, n2)}")
+    if method not in ("pid", "pi", "p"):
+        kwargs["reference_weight"] = _reference_weight(g, specs, method, kwargs.get("reference_weight", "auto"))
+    one = lambda M_: np.asarray(M_)[i:i + 1, j:j + 1]  # noqa: E731
+    sub = dataclasses.replace(g, A=one(g.A), B=one(g.B), x0=one(g.x0), u0=one(g.u0), omega_h=one(g.omega_h),
+                              coords=(np.asarray(g.coords[0])[i:i + 1], np.asarray(g.coords[1])[j:j + 1]),
+                              row_trims={k: (one(v) if np.ndim(v) == 2 else v) for k, v in g.row_trims.items()})
+    return design_grid(sub, specs, [method], neighbours={method: list(neighbours)}, **kwargs)[method]
 
 
 def schedule(grid_design: GridDesign, method: str, filter_tau: float = 0.0) -> DiscreteController:
