@@ -70,7 +70,9 @@ design:
   loop: position
   measured: [x_p, p_A, p_B]
   sample_time: 2 ms
-  controllers: [pid, lqi]
+  # lqi is left out: it meets the whole verdict at 1 of 15 points (the nonlinear 10 mm step,
+  # judged over 2.4 s, overshoots or settles late). Add it back to compare: [pid, lqi]
+  controllers: [pid]
   specs:
     phase_margin: 60 deg
     gain_margin: 6 dB

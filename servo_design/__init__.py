@@ -30,7 +30,7 @@ _EXPORTS = {
     "linearize": ".linearization", "linearize_grid": ".linearization", "LinearModel": ".linearization",
     "LinearGrid": ".linearization", "SIGNAL_UNITS": ".linearization",
     "DesignSpecs": ".design", "Design": ".design", "design_pid": ".design", "design_lqi": ".design",
-    "design_lqr": ".design", "design_state_feedback": ".design", "design_grid": ".design",
+    "design_lqr": ".design", "design_state_feedback": ".design", "design_grid": ".design", "design_point": ".design",
     "GridDesign": ".design", "schedule": ".design", "check_between_points": ".design",
     "DiscreteController": ".controller", "open_loop": ".controller",
     "read_signals": ".datafiles", "write_signals": ".datafiles",

@@ -1272,7 +1272,8 @@ def design_grid(grid, specs: DesignSpecs = DesignSpecs(), methods=("pid", "lqi",
                                  failed=failed, info=dict(info, discretization=disc if method in ("pid", "pi", "p")
                                                           else "designed in discrete time"),
                                  w0=w0, Bd_one=b_one, crossings=cr, crossings_discrete=cr_d,
-                                 gain_jumps=_sm.gain_jumps({k: v for k, v in gains.items() if k not in TUNING_KNOBS}))
+                                 gain_jumps=_sm.gain_jumps({k: v for k, v in gains.items()
+                                                            if k not in TUNING_KNOBS}))
     return GridDesign(specs=specs, coords=tuple(np.asarray(c, float) for c in g.coords),
                       axis_names=g.axis_names, methods=out, grid=grid)
 

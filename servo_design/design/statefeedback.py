@@ -469,21 +469,28 @@ def dare_batch(A, B, Q, R, iters=60, tol=1e-12):
     A = np.asarray(A, float)
     n = A.shape[-1]
     I = np.eye(n)
-    G = B @ np.linalg.inv(np.atleast_2d(R)) @ np.swapaxes(B, -1, -2)
+    G = np.array(np.broadcast_to(B @ np.linalg.inv(np.atleast_2d(R)) @ np.swapaxes(B, -1, -2), A.shape))
     H = np.broadcast_to(np.asarray(Q, float), A.shape).copy()
     Ak = A.copy()
+    # each member stops at its own convergence, so that its solution does not depend on the
+    # rest of the batch (one grid point designed alone gets the grid's design)
+    flat = (H.reshape(-1, n, n), G.reshape(-1, n, n), Ak.reshape(-1, n, n))
+    active = np.arange(flat[0].shape[0])
     for _ in range(iters):
-        W = I + G @ H
-        WiA = np.linalg.solve(W, Ak)
-        WiG = np.linalg.solve(W, G)
-        At = np.swapaxes(Ak, -1, -2)
-        H_new = H + At @ H @ WiA
-        G = G + Ak @ WiG @ At
-        Ak = Ak @ WiA
-        done = np.max(np.abs(H_new - H)) <= tol * max(1.0, np.max(np.abs(H_new)))
-        H = H_new
-        if done:
+        if active.size == 0:
             break
+        Hk, Gk, Akk = (M_[active] for M_ in flat)
+        W = I + Gk @ Hk
+        WiA = np.linalg.solve(W, Akk)
+        WiG = np.linalg.solve(W, Gk)
+        At = np.swapaxes(Akk, -1, -2)
+        H_new = Hk + At @ Hk @ WiA
+        flat[1][active] = Gk + Akk @ WiG @ At
+        flat[2][active] = Akk @ WiA
+        flat[0][active] = H_new
+        change = np.max(np.abs(H_new - Hk), axis=(-2, -1))
+        active = active[change > tol * np.maximum(1.0, np.max(np.abs(H_new), axis=(-2, -1)))]
+    H = flat[0].reshape(A.shape)
     return 0.5 * (H + np.swapaxes(H, -1, -2))
 
 

@@ -88,7 +88,12 @@ design:
   loop: position
   measured: [x_p, p_A, p_B]
   sample_time: 1 ms
-  controllers: [pid, lqi, state_feedback]
+  # lqi and state_feedback are left out: on this axis neither meets the whole verdict at 85 % of
+  # the grid points (linear steps, and the nonlinear 5 mm step judged over 0.9 s). LQI's error
+  # form overshoots on the nonlinear plant (up to 14 %) or settles late (slow integral), and its
+  # static pressure feedback lets a 5 kN load step drift by 1-3 mm; pole placement in the error
+  # form overshoots by 15-120 %. Add them back to compare: [pid, lqi, state_feedback]
+  controllers: [pid]
   specs:
     phase_margin: 60 deg
     gain_margin: 6 dB
