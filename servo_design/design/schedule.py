@@ -651,13 +651,14 @@ def _choose(n_cand, evaluate, shape, gains_of, neighbours=None):
     every = np.arange(N)
     masks = [evaluate(k, every) for k in range(n_cand)]
     t = _sm.tiers(*(np.stack([m_[q] for m_ in masks]) for q in range(3)))
+    fb = _sm.fallback_score(t, np.stack([m_[4] for m_ in masks]), np.stack([m_[3] for m_ in masks]))
     if neighbours is None:
-        return _sm.smooth_pick(t, gains_of, shape)
+        return _sm.smooth_pick(t, gains_of, shape, fallback=fb)
     if N != 1:
         raise ValueError(f"neighbours: given for a grid of {N} points: expected a single point")
     G = [gains_of(k) for k in range(n_cand)]
     cand = {g: np.array([float(np.ravel(Gk[g])[0]) for Gk in G]) for g in G[0]}
-    return np.array([_sm.pick_point(t[:, 0], cand, list(neighbours))])
+    return np.array([_sm.pick_point(t[:, 0], cand, list(neighbours), fb[:, 0])])
 
 
 def _failures(m, specs, label=""):

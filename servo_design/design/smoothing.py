@@ -52,8 +52,18 @@ def _sign(v, floor):
     return np.where(np.abs(v) < floor, 0.0, np.sign(v))
 
 
-def point_costs(tier, cand_gains: dict, neighbour_gains) -> np.ndarray:
-    """Lexicographic cost rows ``(tier, sign changes, distance, order)`` of each candidate at one point.
+def fallback_score(tier, overshoot, pm) -> np.ndarray:
+    """Rank within a tier short of everything (as before smoothing): in tier 1 the least step
+    overshoot, in tiers 2 and 3 the largest phase margin; 0 in tier 0 (arrays of one shape)."""
+    tier = np.asarray(tier)
+    ov = np.where(np.isfinite(overshoot), overshoot, 1e6)
+    pm = np.where(np.isfinite(pm), pm, -1e6)
+    return np.where(tier == 0, 0.0, np.where(tier == 1, ov, -pm))
+
+
+def point_costs(tier, cand_gains: dict, neighbour_gains, fallback=None) -> np.ndarray:
+    """Lexicographic cost rows ``(tier, fallback, sign changes, distance, order)`` of each candidate
+    at one point (``fallback``: :func:`fallback_score`, default 0).
 
     Parameters
     ----------
@@ -86,17 +96,18 @@ def point_costs(tier, cand_gains: dict, neighbour_gains) -> np.ndarray:
         flips += np.sum((s_v[:, None] * s_nb[None, :]) < 0, axis=1)
         d = np.abs(v[:, None] - nb[None, :]) / scale
         dist += np.sum(np.where(np.isfinite(d), d, 1e3), axis=1)
-    return np.stack([tier, flips, np.round(dist, 12), np.arange(n, dtype=float)], axis=1)
+    fb = np.zeros(n) if fallback is None else np.asarray(fallback, float)
+    return np.stack([tier, fb, flips, np.round(dist, 12), np.arange(n, dtype=float)], axis=1)
 
 
-def pick_point(tier, cand_gains: dict, neighbour_gains) -> int:
+def pick_point(tier, cand_gains: dict, neighbour_gains, fallback=None) -> int:
     """The candidate chosen at one point (see the module docstring): lexicographic minimum of
     :func:`point_costs`."""
-    c = point_costs(tier, cand_gains, neighbour_gains)
+    c = point_costs(tier, cand_gains, neighbour_gains, fallback)
     return int(np.lexsort(c.T[::-1])[0])
 
 
-def smooth_pick(tier, gains_of, shape, order=None) -> np.ndarray:
+def smooth_pick(tier, gains_of, shape, order=None, fallback=None) -> np.ndarray:
     """Per point the chosen candidate, smooth over the grid.
 
     Parameters
@@ -109,6 +120,8 @@ def smooth_pick(tier, gains_of, shape, order=None) -> np.ndarray:
         (n1, n2) of the grid.
     order : sequence of int, optional
         Preference order of the candidates (default 0, 1, ...).
+    fallback : ndarray (n_cand, N), optional
+        :func:`fallback_score` of every candidate at every point.
 
     Returns
     -------
@@ -119,6 +132,7 @@ def smooth_pick(tier, gains_of, shape, order=None) -> np.ndarray:
     n_cand, N = tier.shape
     order = list(range(n_cand)) if order is None else list(order)
     t = tier[order]                                             # rows in preference order
+    fb = np.zeros(t.shape) if fallback is None else np.asarray(fallback, float)[order]
     G = [gains_of(k) for k in order]
     names = list(G[0])
     cand = {g: np.stack([np.asarray(Gk[g], float).reshape(N) for Gk in G]) for g in names}   # (n_cand, N)
@@ -132,7 +146,7 @@ def smooth_pick(tier, gains_of, shape, order=None) -> np.ndarray:
         changed = False
         for q in range(N):
             nb = [{g: cand[g][pick[p], p] for g in names} for p in nbrs[q]]
-            k = pick_point(t[:, q], {g: cand[g][:, q] for g in names}, nb)
+            k = pick_point(t[:, q], {g: cand[g][:, q] for g in names}, nb, fb[:, q])
             if k != pick[q]:
                 pick[q], changed = k, True
         if not changed:
