@@ -79,6 +79,22 @@ def _parser() -> argparse.ArgumentParser:
     how.add_argument("--controller", metavar="NAME", help="one of design.controllers (default the first)")
     how.add_argument("--open-loop", action="store_true", help="no controller (implied by --command)")
     m.add_argument("--out", metavar="DIR", help="output folder (default reports/<name>-simulate)")
+    d = sub.add_parser("identify", help="fit plant parameters to measured data and/or estimate a frequency "
+                                        "response (default output reports/<name>-identify/)")
+    d.add_argument("config", help="YAML config file")
+    d.add_argument("--data", metavar="EXP.csv", action="append", required=True,
+                   help="experiment: t [s], u_v [-] (or r with a controller), measured x_p, v_p, p_A, p_B, p_S; "
+                        "optional F_ext (repeat for several)")
+    d.add_argument("--fit", metavar="KEY[=MIN..MAX]", nargs="+", help="plant keys to fit, e.g. friction.viscous="
+                                                                     "500..5000 N*s/m valve.rated_flow")
+    d.add_argument("--frf", metavar="SIGNAL", help="estimate the frequency response SIGNAL/u_v (x_p, v_p, p_L, "
+                                                   "p_A, p_B) from the first --data file")
+    d.add_argument("--validate", metavar="EXP.csv", action="append", help="held-out experiment to validate on")
+    d.add_argument("--controller", metavar="NAME", help="controller of closed-loop logs (r without u_v); "
+                                                        "default the first of design.controllers")
+    d.add_argument("--out", metavar="DIR", help="output folder (default reports/<name>-identify)")
+    d.add_argument("--formats", metavar="LIST", help="report formats: html,pdf (default report.formats)")
+    d.add_argument("--quiet", action="store_true", help="no progress output")
     return p
 
 
@@ -358,6 +374,33 @@ def cmd_simulate(args) -> int:
     return EXIT_OK
 
 
+def cmd_identify(args) -> int:
+    cfg = _load(args.config)
+    formats = _formats(args.formats, cfg.report_formats)
+    from .identification.workflow import prepare_identification, run_identification, summary, write_identification
+    inputs = prepare_identification(cfg, args.config, args.data, fit=args.fit, frf=args.frf,
+                                    validate=args.validate, controller=args.controller)   # all input checked here
+    out_dir = Path(args.out) if args.out else Path("reports") / f"{cfg.name}-identify"
+    option = "--out" if args.out else "output folder (default)"
+    from .outputs import check_target
+    check_target(out_dir, option=option, protect=[args.config, *args.data, *(args.validate or [])])
+
+    def work():          # the folder was checked above; atomic_folder checks it again before the swap
+        run = run_identification(inputs, progress=not args.quiet)
+        write_identification(run, out_dir, option, formats=tuple(formats))
+        return run
+    code, run = _locked(out_dir, option, "identify", work)
+    if code is not None:
+        return code
+    for w in run.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    if not args.quiet:
+        for line in summary(run):
+            print(line)
+    print(f"done: {out_dir}")
+    return EXIT_OK
+
+
 class Terminated(KeyboardInterrupt):
     """SIGTERM or SIGHUP, raised in the main thread so that the run unwinds as on Ctrl-C."""
 
@@ -408,7 +451,8 @@ def _install_signal_handlers() -> None:
         signal.signal(sig, handler)
 
 
-COMMANDS = {"check": cmd_check, "init": cmd_init, "run": cmd_run, "sweep": cmd_sweep, "simulate": cmd_simulate}
+COMMANDS = {"check": cmd_check, "init": cmd_init, "run": cmd_run, "sweep": cmd_sweep, "simulate": cmd_simulate,
+            "identify": cmd_identify}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

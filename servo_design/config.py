@@ -657,6 +657,103 @@ def _resolve_simulation(m, c: dict[str, Any]) -> dict[str, Any]:
     return {"initial": init}
 
 
+# --------------------------------------------------------------------------
+# servo-design identify: initial values, bounds, noise levels and method of a parameter fit
+# --------------------------------------------------------------------------
+#: Sections whose numeric keys are plant parameters (what ``identification.parameters`` may name).
+PLANT_SECTIONS = ("fluid", "supply", "valve", "cylinder", "lines", "load", "friction", "motor", "environment",
+                  "power_unit", "options")
+#: Measured signals of an identification experiment -> SI unit and display unit.
+ID_SIGNALS = {"x_p": ("m", "um", 0.1), "v_p": ("m/s", "mm/s", 10.0), "p_A": ("Pa", "bar", 1e7),
+              "p_B": ("Pa", "bar", 1e7), "p_S": ("Pa", "bar", 1e7)}
+IDENTIFICATION_NOISE = {s: ParamSpec(f"Standard deviation of the measurement noise of {s} (default: estimated "
+                                     "from each file's second differences)", u, None, 0.0, hi, low_open=True,
+                                     display=d) for s, (u, d, hi) in ID_SIGNALS.items()}
+IDENTIFICATION_WEIGHTS = {s: ParamSpec(f"Extra weight of {s} in the fit, multiplying 1/noise (0: not fitted)", "",
+                                       1.0, 0.0, 1e6) for s in ID_SIGNALS}
+INTERVAL_METHODS = ("profile", "bootstrap", "jacobian")
+IDENTIFICATION_PARAMS = {
+    "intervals": ParamSpec("How the recommended 95 % intervals (ci95) are made: profile likelihood, residual "
+                           "bootstrap, or the Jacobian (linearized) alone", "", "profile", choices=INTERVAL_METHODS),
+    "bootstrap_samples": ParamSpec("Refits of the residual bootstrap", "", 40, 5, 10000),
+    "segments": ParamSpec("Multiple shooting: segments per experiment, each with its own initial state (1: "
+                          "single shooting)", "", 1, 1, 100),
+    "max_evaluations": ParamSpec("Most simulations of the fit (least_squares max_nfev per parameter set)", "",
+                                 200, 5, 100000),
+}
+
+
+def plant_key_spec(key: Any) -> ParamSpec:
+    """The ParamSpec of a numeric plant key (``friction.viscous``); raises _Problem naming it otherwise."""
+    spec = param_spec(key) if isinstance(key, str) else None
+    if (not isinstance(key, str) or key.split(".")[0] not in PLANT_SECTIONS or spec is None
+            or spec.choices is not None or isinstance(spec.default, (tuple, bool, int))):
+        options = [k for k in _SCHEMA if k.split(".")[0] in PLANT_SECTIONS and param_spec(k) is not None]
+        raise _Problem(f"{_raw(key)[:60]} is not a numeric plant key, expected e.g. friction.viscous, "
+                       "valve.rated_flow, fluid.bulk_modulus.value" + _did_you_mean(key, options))
+    return spec
+
+
+def _id_parameters(v):
+    """``{KEY: {initial, min, max}}`` -> ``{KEY: {"initial", "min", "max"}}`` in SI (None where not given)."""
+    if v is None:
+        return {}
+    if not isinstance(v, dict):
+        raise _Problem(f"{_raw(v)[:60]} is not a mapping, expected {{KEY: {{initial, min, max}}}}")
+    out = {}
+    for key, entry in v.items():
+        try:
+            spec = plant_key_spec(key)
+        except _Problem as e:
+            raise _Problem(e.text, (str(key),)) from None
+        entry = {} if entry is None else entry
+        if not isinstance(entry, dict):
+            raise _Problem(f"{_raw(entry)[:60]} is not a mapping, expected keys initial, min, max", (key,))
+        got = dict.fromkeys(("initial", "min", "max"))
+        for k, x in entry.items():
+            if k not in got:
+                raise _Problem("unknown key" + _did_you_mean(k, got), (key, str(k)))
+            try:
+                got[k] = convert_param(spec, x)
+            except _Problem as e:
+                raise _Problem(e.text, (key, k)) from None
+        if got["min"] is not None and got["max"] is not None and not got["min"] < got["max"]:
+            raise _Problem(f"{show(got['min'], spec)} is not below max = {show(got['max'], spec)}", (key, "min"))
+        for side, bad in (("min", lambda x: x > got["initial"]), ("max", lambda x: x < got["initial"])):
+            if got["initial"] is not None and got[side] is not None and bad(got[side]):
+                raise _Problem(f"{show(got['initial'], spec)} is outside [min, max], expected a start inside the "
+                               "bounds", (key, "initial"))
+        out[key] = got
+    return out
+
+
+def _identification_model():
+    noise = _section("identification.noise", "IdentificationNoiseConfig", IDENTIFICATION_NOISE)
+    weights = _section("identification.weights", "IdentificationWeightsConfig", IDENTIFICATION_WEIGHTS)
+    _SCHEMA["identification.parameters"] = ("Parameters to fit when --fit is not given, with optional start and "
+                                            "bounds: {KEY: {initial, min, max}}, KEY a numeric plant key such as "
+                                            "friction.viscous (default start: the config's value; bounds: the "
+                                            "key's declared range)", False)
+    return _section("identification", "IdentificationConfig", IDENTIFICATION_PARAMS, {
+        "parameters": _v(_id_parameters, None), "noise": _sub(noise), "weights": _sub(weights)})
+
+
+def _resolve_identification(m) -> dict[str, Any]:
+    """``identification`` in SI with defaults filled in (docs/identification.md)."""
+    i = m.identification
+    out = {k: getattr(i, k) if getattr(i, k) is not None else spec.default
+           for k, spec in IDENTIFICATION_PARAMS.items()}
+    for k in ("bootstrap_samples", "segments", "max_evaluations"):
+        if out[k] != int(out[k]):
+            raise ConfigError(f"identification.{k}", f"identification.{k}: {out[k]:g} is not a whole number")
+        out[k] = int(out[k])
+    out["parameters"] = i.parameters or {}
+    out["noise"] = {k: getattr(i.noise, k) for k in IDENTIFICATION_NOISE}
+    out["weights"] = {k: getattr(i.weights, k) if getattr(i.weights, k) is not None else 1.0
+                      for k in IDENTIFICATION_WEIGHTS}
+    return out
+
+
 def parse_scenario(value: Any, cfg: RunConfig, where: str = "--profile") -> dict[str, Any]:
     """One ``verification.scenarios`` entry (a mapping, as YAML gives it) checked for ``cfg`` -> SI dict.
 
@@ -761,7 +858,8 @@ def _build_schema():
         power_unit=_sub(_component_model("power_unit", comp.PowerUnit)),
         friction=_sub(_component_model("friction", comp.Friction)),
         options=_sub(_component_model("options", comp.Options)), operating_grid=_sub(grid), design=_sub(design),
-        verification=_sub(verification), simulation=_sub(_simulation_model()), report=_sub(report),
+        verification=_sub(verification), simulation=_sub(_simulation_model()),
+        identification=_sub(_identification_model()), report=_sub(report),
         sweep=_v(lambda v: v, None))  # opaque here: servo_design.sweep validates it
     _SCHEMA["sweep"] = ("Parameter study or Monte-Carlo section, read by servo-design sweep (checked there); "
                         "a single run ignores it", False)
@@ -905,6 +1003,11 @@ class RunConfig:
     def simulation(self) -> dict[str, Any]:
         """``simulation`` in SI: ``{"initial": {"x_p": ..., "p_A": ..., "p_B": ...}}``, None where not given."""
         return self._extra.get("simulation") or {"initial": dict.fromkeys(SIMULATION_INITIAL)}
+
+    @property
+    def identification(self) -> dict[str, Any]:
+        """``identification`` in SI (docs/identification.md): parameters, noise, weights, intervals, segments."""
+        return self._extra["identification"]
 
     @property
     def has_sweep(self) -> bool:
@@ -1497,6 +1600,7 @@ def parse_config(data: Any, *, source: str = "config", sha256: str = "") -> RunC
     components, extra = _resolve_components(m)
     extra["sweep"] = m.sweep
     extra["simulation"] = _resolve_simulation(m, components)
+    extra["identification"] = _resolve_identification(m)
     _check_volumes(components)
     grid = _resolve_grid(m, components)
     warnings: list[str] = []

@@ -111,6 +111,28 @@ def _header(path: str, row: list[str], line: int) -> list[tuple[str, str]]:
     return cols
 
 
+def read_header(path: str | Path) -> list[tuple[str, str]]:
+    """The (name, unit as written) columns of a signal CSV's header, to decide what to read from it.
+
+    Raises
+    ------
+    DataFileError
+        As :func:`read_signals` for an unreadable file or header.
+    """
+    shown = str(path)
+    lines = _read_text(Path(path)).splitlines()
+    start = 0
+    while start < len(lines) and (not lines[start].strip() or lines[start].lstrip().startswith("#")):
+        start += 1
+    if start == len(lines):
+        raise DataFileError(shown, f"{shown}: empty, expected a header row such as 't [s], u_v [-]' and data rows")
+    try:
+        row = next(csv.reader(io.StringIO(lines[start])))
+    except (csv.Error, StopIteration) as e:
+        raise DataFileError(shown, f"{shown}: not a CSV file ({e})") from None
+    return _header(shown, row, start + 1)
+
+
 def read_signals(path: str | Path, required: Mapping[str, str], optional: Mapping[str, str] | None = None
                  ) -> dict[str, np.ndarray]:
     """Read a signal CSV; return the asked-for columns in SI.

@@ -127,6 +127,9 @@ _NOTES = {
                   "trimmed rest state: at the reference's first value in a position loop, else at mid-stroke, under "
                   "the external force at t = 0. Each key given replaces that value alone; the spool, the velocity "
                   "and any line or supply states stay those of the trimmed rest at x_p.",
+    "identification": "The parameter fit of `servo-design identify` (docs/identification.md). The command "
+                      "line's `--fit KEY[=MIN..MAX]` overrides `parameters`; signals without a noise level get "
+                      "one estimated from the data.",
     "report": "`formats`: list of {formats}. `detail_points`: `all`, `corners` (the four corners of the "
               "grid), `centre`, `none` or a list of `[i, j]` (position index, load index): the "
               "points that get the full set of plots. The nonlinear verification runs at every grid "

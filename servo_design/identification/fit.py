@@ -1,0 +1,320 @@
+"""Output-error fit of the nonlinear plant to measured signals, on the project's compiled simulator.
+
+The residual of experiment e, signal s, sample k is
+``w_s (y_sim(t_k) - y_meas(t_k)) / sigma_{e,s}``: the simulated signal of the
+plant with the trial parameters, driven by the logged valve command (or, for
+a closed-loop log, by the logged reference through the config's controller,
+designed once on the initial plant: the controller on the machine did not
+change), minus the measurement, in units of its noise level. The fit is
+``scipy.optimize.least_squares`` (trf, finite-difference Jacobian) on the
+scaled coordinates of :mod:`.model`, all experiments at once.
+
+Intervals (95 %): the Jacobian one, ``z +- 1.96 sqrt(diag(s^2 (J^T J)^-1))``
+with ``s^2`` the residual variance, which is optimistic when the residuals
+are correlated in time; the profile likelihood (each parameter moved and the
+others refitted until the sum of squares grows by ``3.84 s^2``, the chi-square
+quantile of one degree of freedom); or a residual bootstrap (moving blocks of
+the residuals added to the fitted simulation, refitted; percentile interval).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from ..config import RunConfig
+from .data import Experiment
+from .model import Parameter, plant_with
+
+#: Relative tolerance of the simulations inside the fit: far below the finite-difference step (1e-3).
+FIT_RTOL = 1e-6
+#: chi-square quantile of one degree of freedom at 95 %.
+CHI2_95 = 3.841458820694124
+Z95 = 1.959963984540054
+
+
+class SimulationFailed(RuntimeError):
+    """The simulator stopped at a trial parameter set (named in the message)."""
+
+
+@dataclass
+class Problem:
+    """What a fit needs: the config, the parameters, the experiments, their noise levels and weights.
+
+    ``noise[e][s]`` is the noise level of signal s in experiment e [SI]; ``weights[s]``
+    multiplies it (0: the signal is not fitted). ``controller`` runs the closed-loop logs.
+    """
+
+    cfg: RunConfig
+    parameters: list[Parameter]
+    experiments: list[Experiment]
+    noise: list[dict[str, float]]
+    weights: dict[str, float]
+    controller: object | None = None
+    fixed: dict[str, float] = field(default_factory=dict)
+    _extra_state: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def keys(self) -> list[str]:
+        return [p.key for p in self.parameters]
+
+    def values(self, z) -> dict[str, float]:
+        out = dict(self.fixed)
+        out.update({p.key: p.from_z(float(v)) for p, v in zip(self.parameters, z)})
+        return out
+
+    def fitted_signals(self, e: int) -> list[str]:
+        exp = self.experiments[e]
+        return [s for s in exp.signals if self.weights.get(s, 1.0) > 0]
+
+    # --- the simulation of one experiment ----------------------------------
+    def start(self, plant, exp: Experiment, e: int) -> np.ndarray:
+        """The initial state: the rest at the first measured samples (trimmed where not measured)."""
+        from ..sim.closed_loop import rest_state
+        x_p = exp.initial("x_p")
+        if x_p is None:
+            x_p = self.cfg.simulation["initial"]["x_p"]
+            x_p = 0.5 * plant.stroke if x_p is None else x_p
+        f0 = float(exp.F_ext[0]) if exp.F_ext is not None else plant.load.force
+        if e not in self._extra_state:           # the trim once per experiment: line and supply states
+            self._extra_state[e] = rest_state(plant, x_p, f0)[0]
+        x = np.array(self._extra_state[e], float)
+        x[0] = x_p
+        x[1] = exp.initial("v_p") or 0.0
+        for i, s in ((2, "p_A"), (3, "p_B")):
+            v = exp.initial(s)
+            if v is not None:
+                x[i] = v
+        if exp.u_v is not None:
+            x[4] = float(np.clip(plant.valve.gain * exp.u_v[0], -1.0, 1.0))
+            x[5] = 0.0
+        return x
+
+    def simulate(self, values: dict[str, float], e: int):
+        """(SimulationResult, plant) of experiment ``e`` with ``values`` substituted."""
+        from ..controller import open_loop
+        from ..sim.closed_loop import simulate
+        from ..sim.scenarios import make_scenario
+        plant = plant_with(self.cfg, values)
+        exp = self.experiments[e]
+        forces = None if exp.F_ext is None else tuple((exp.F_ext - plant.load.force).tolist())
+        if exp.u_v is not None:
+            ctrl = open_loop(exp.sample_time, max(1.0, float(np.max(np.abs(exp.u_v)))))
+            sc = make_scenario("sampled", times=tuple(exp.t.tolist()), values=tuple(exp.u_v.tolist()),
+                               forces=forces, signal="u_v", duration=exp.duration)
+        else:
+            ctrl = self.controller
+            sc = make_scenario("sampled", times=tuple(exp.t.tolist()), values=tuple(exp.r.tolist()),
+                               forces=forces, signal=self.cfg.design_specs().controlled, duration=exp.duration)
+        res = simulate(plant, ctrl, sc, x0=self.start(plant, exp, e), rtol=FIT_RTOL)
+        return res, plant
+
+    def predict(self, values: dict[str, float], e: int) -> dict[str, np.ndarray]:
+        """Simulated measured signals of experiment ``e`` at its sample times."""
+        res, _ = self.simulate(values, e)
+        exp = self.experiments[e]
+        if res.solver_failed:
+            raise SimulationFailed(f"{exp.file}: the simulation failed at "
+                                   + ", ".join(f"{k} = {v:.6g}" for k, v in values.items())
+                                   + f" ({res.warnings[-1]})")
+        out = {}
+        for s in exp.signals:
+            y = np.asarray(res.signal(s), float)
+            out[s] = y[:exp.t.size] if exp.uniform and y.size >= exp.t.size else np.interp(exp.t, res.t, y)
+        return out
+
+    def residual_blocks(self, values: dict[str, float]) -> list[dict[str, np.ndarray]]:
+        """Weighted residuals per experiment and signal, ``w (y_sim - y) / sigma``."""
+        out = []
+        for e, exp in enumerate(self.experiments):
+            y = self.predict(values, e)
+            out.append({s: self.weights.get(s, 1.0) * (y[s] - exp.signals[s]) / self.noise[e][s]
+                        for s in self.fitted_signals(e)})
+        return out
+
+    def residuals(self, z) -> np.ndarray:
+        blocks = self.residual_blocks(self.values(z))
+        return np.concatenate([r for b in blocks for r in b.values()])
+
+
+@dataclass
+class FitResult:
+    """A finished least-squares fit in the scaled coordinates."""
+
+    z: np.ndarray
+    cost: float                 # 0.5 * sum of squared weighted residuals
+    jac: np.ndarray
+    n_residuals: int
+    nfev: int
+    status: int
+    message: str
+
+    @property
+    def s2(self) -> float:
+        """Residual variance ``sum r^2 / (N - p)`` (1 when the noise levels are right)."""
+        return 2.0 * self.cost / max(self.n_residuals - self.z.size, 1)
+
+
+def _bounds(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
+    b = np.array([p.z_bounds for p in problem.parameters], float)
+    return b[:, 0], b[:, 1]
+
+
+def fit(problem: Problem, z0=None, *, max_nfev: int = 200, progress: Callable | None = None) -> FitResult:
+    """Minimize the weighted output error over ``problem.parameters`` (trf, finite differences).
+
+    ``progress(iteration, cost, values)`` is called after every iteration.
+    """
+    lo, hi = _bounds(problem)
+    z0 = np.zeros(len(problem.parameters)) if z0 is None else np.clip(np.asarray(z0, float), lo, hi)
+    pad_lo = np.where(np.isfinite(lo), 1e-9 * np.maximum(1, np.abs(lo)), 0.0)
+    pad_hi = np.where(np.isfinite(hi), 1e-9 * np.maximum(1, np.abs(hi)), 0.0)
+    z0 = np.where(z0 <= lo, lo + pad_lo, z0)
+    z0 = np.where(z0 >= hi, hi - pad_hi, z0)
+    count = [0]
+
+    def callback(intermediate_result):
+        count[0] += 1
+        if progress is not None:
+            progress(count[0], float(intermediate_result.cost), problem.values(intermediate_result.x))
+
+    r = least_squares(problem.residuals, z0, bounds=(lo, hi), method="trf", x_scale=1.0, diff_step=1e-3,
+                      max_nfev=max_nfev, callback=callback)
+    return FitResult(np.asarray(r.x, float), float(r.cost), np.asarray(r.jac, float), int(r.fun.size), int(r.nfev),
+                     int(r.status), str(r.message))
+
+
+# =============================================================================
+# intervals
+# =============================================================================
+def covariance(res: FitResult) -> np.ndarray:
+    """Linearized covariance of ``z``: ``s^2 (J^T J)^-1`` (pseudo-inverse where singular)."""
+    return res.s2 * np.linalg.pinv(res.jac.T @ res.jac)
+
+
+def correlation(cov: np.ndarray) -> np.ndarray:
+    """Correlation matrix of a covariance (the same in z and in SI: the transforms are per parameter)."""
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c = cov / np.outer(sd, sd)
+    c[~np.isfinite(c)] = 0.0
+    np.fill_diagonal(c, 1.0)
+    return c
+
+
+def jacobian_intervals(problem: Problem, res: FitResult) -> list[tuple[float, float]]:
+    """95 % intervals [SI] from the linearized covariance, mapped through each transform (clipped to bounds)."""
+    sd = np.sqrt(np.maximum(np.diag(covariance(res)), 0.0))
+    lo, hi = _bounds(problem)
+    out = []
+    for i, p in enumerate(problem.parameters):
+        a, b = max(res.z[i] - Z95 * sd[i], lo[i]), min(res.z[i] + Z95 * sd[i], hi[i])
+        out.append((p.from_z(a), p.from_z(b)))
+    return out
+
+
+def _subproblem(problem: Problem, i: int, zi: float, z_hat: np.ndarray) -> Problem:
+    """The problem with parameter i held at ``zi`` (the others free)."""
+    p = problem.parameters[i]
+    fixed = dict(problem.fixed)
+    fixed[p.key] = p.from_z(zi)
+    return Problem(problem.cfg, [q for j, q in enumerate(problem.parameters) if j != i], problem.experiments,
+                   problem.noise, problem.weights, problem.controller, fixed, problem._extra_state)
+
+
+def _profile_cost(problem: Problem, i: int, zi: float, z_hat: np.ndarray, max_nfev: int) -> float:
+    sub = _subproblem(problem, i, zi, z_hat)
+    if not sub.parameters:
+        return 0.5 * float(np.sum(sub.residuals(np.zeros(0)) ** 2))
+    return fit(sub, np.delete(z_hat, i), max_nfev=max_nfev).cost
+
+
+def profile_intervals(problem: Problem, res: FitResult, max_nfev: int = 60, iterations: int = 4
+                      ) -> list[tuple[float, float]]:
+    """95 % profile-likelihood intervals [SI]: where the refitted cost grows by ``3.84 s^2 / 2``.
+
+    Each side starts at the Jacobian half-width and is refined assuming the
+    profile is locally quadratic in ``z`` (a secant on ``sqrt(delta cost)``);
+    a side whose profile stays below the threshold up to the bound ends there.
+    """
+    target = 0.5 * CHI2_95 * res.s2
+    sd = np.sqrt(np.maximum(np.diag(covariance(res)), 1e-12))
+    lo, hi = _bounds(problem)
+    out = []
+    for i, p in enumerate(problem.parameters):
+        ends = []
+        for sign, bound in ((-1.0, lo[i]), (1.0, hi[i])):
+            h = Z95 * sd[i]
+            z_end = bound
+            for _ in range(iterations):
+                zi = res.z[i] + sign * h
+                if (zi - bound) * sign >= 0:
+                    zi = bound
+                try:
+                    d = _profile_cost(problem, i, zi, res.z, max_nfev) - res.cost
+                except (SimulationFailed, ValueError):
+                    d = math.inf
+                if zi == bound and d < target:
+                    z_end = bound
+                    break
+                z_end = zi
+                if not math.isfinite(d) or d <= 0:
+                    h *= 0.5 if not math.isfinite(d) else 2.0
+                    continue
+                h = abs(zi - res.z[i]) * math.sqrt(target / d)     # where the local quadratic crosses
+                z_end = res.z[i] + sign * h
+                if (z_end - bound) * sign >= 0:
+                    z_end = bound
+                if abs(d / target - 1.0) < 0.02:
+                    break
+            ends.append(p.from_z(z_end))
+        out.append((min(ends), max(ends)))
+    return out
+
+
+def bootstrap_intervals(problem: Problem, res: FitResult, draws: int, seed: int = 0, max_nfev: int = 60,
+                        block: int | None = None) -> tuple[list[tuple[float, float]], int]:
+    """95 % residual-bootstrap intervals [SI] and the number of refits that succeeded.
+
+    Moving blocks of ``block`` samples (default: ~sqrt(N) of each record) of
+    the residuals, per experiment and signal, are added to the fitted
+    simulation; each draw is refitted from the estimate; the interval is the
+    2.5 ... 97.5 percentile of the estimates.
+    """
+    rng = np.random.default_rng(seed)
+    values = problem.values(res.z)
+    fitted = [problem.predict(values, e) for e in range(len(problem.experiments))]
+    estimates = []
+    for _ in range(draws):
+        exps = []
+        for e, exp in enumerate(problem.experiments):
+            new = {}
+            for s, y in exp.signals.items():
+                r = y - fitted[e][s]
+                n = r.size
+                b = block or max(1, int(round(math.sqrt(n))))
+                starts = rng.integers(0, max(n - b, 0) + 1, size=int(math.ceil(n / b)))
+                new[s] = fitted[e][s] + np.concatenate([r[k:k + b] for k in starts])[:n]
+            exps.append(exp.with_signals(new))
+        pb = Problem(problem.cfg, problem.parameters, exps, problem.noise, problem.weights, problem.controller,
+                     problem.fixed, problem._extra_state)
+        try:
+            estimates.append(fit(pb, res.z, max_nfev=max_nfev).z)
+        except (SimulationFailed, ValueError):
+            continue
+    if len(estimates) < 2:
+        return jacobian_intervals(problem, res), len(estimates)
+    z = np.array(estimates)
+    qlo, qhi = np.percentile(z, [2.5, 97.5], axis=0)
+    return [(p.from_z(a), p.from_z(b)) for p, a, b in zip(problem.parameters, qlo, qhi)], len(estimates)
+
+
+def fit_percent(y_meas: np.ndarray, y_sim: np.ndarray) -> float:
+    """MATLAB ``compare``'s fit: ``100 (1 - ||y - y_sim|| / ||y - mean(y)||)`` [%]."""
+    den = float(np.linalg.norm(y_meas - np.mean(y_meas)))
+    if den == 0.0:
+        return float("nan")
+    return 100.0 * (1.0 - float(np.linalg.norm(y_meas - y_sim)) / den)
