@@ -394,9 +394,8 @@ def cmd_identify(args) -> int:
         return code
     for w in run.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    if not args.quiet:
-        for line in summary(run):
-            print(line)
+    for line in summary(run):          # the result (--quiet silences the progress only)
+        print(line)
     print(f"done: {out_dir}")
     return EXIT_OK
 

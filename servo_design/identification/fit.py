@@ -36,6 +36,10 @@ CHI2_95 = 3.841458820694124
 Z95 = 1.959963984540054
 
 
+#: Measured signals whose start value is estimated with the parameters (see Problem.nuisance).
+START_SIGNALS = ("x_p", "v_p", "p_A", "p_B")
+
+
 class SimulationFailed(RuntimeError):
     """The simulator stopped at a trial parameter set (named in the message)."""
 
@@ -56,6 +60,23 @@ class Problem:
     controller: object | None = None
     fixed: dict[str, float] = field(default_factory=dict)
     _extra_state: dict = field(default_factory=dict, repr=False)
+    #: Estimate the measured start (x_p, v_p, p_A, p_B of each experiment) with the parameters: the mean of
+    #: noisy rest samples is itself uncertain, and intervals that ignore it are too narrow.
+    nuisance: bool = True
+    offsets: np.ndarray | None = None
+
+    def slots(self) -> list[tuple[int, str]]:
+        """(experiment, signal) of each start offset estimated with the parameters (in units of its noise)."""
+        if not self.nuisance:
+            return []
+        return [(e, s) for e, exp in enumerate(self.experiments) for s in START_SIGNALS if s in exp.signals]
+
+    def like(self, **changes) -> "Problem":
+        """A copy with some fields changed (the trimmed start states shared)."""
+        kw = {f: getattr(self, f) for f in ("cfg", "parameters", "experiments", "noise", "weights", "controller",
+                                             "fixed", "_extra_state", "nuisance", "offsets")}
+        kw.update(changes)
+        return Problem(**kw)
 
     @property
     def keys(self) -> list[str]:
@@ -63,8 +84,16 @@ class Problem:
 
     def values(self, z) -> dict[str, float]:
         out = dict(self.fixed)
-        out.update({p.key: p.from_z(float(v)) for p, v in zip(self.parameters, z)})
+        out.update({p.key: p.from_z(float(v)) for p, v in zip(self.parameters, z[:len(self.parameters)])})
         return out
+
+    def _offset(self, e: int, s: str) -> float:
+        if self.offsets is None or not self.nuisance:
+            return 0.0
+        for k, slot in enumerate(self.slots()):
+            if slot == (e, s):
+                return float(self.offsets[k]) * self.noise[e][s]
+        return 0.0
 
     def fitted_signals(self, e: int) -> list[str]:
         exp = self.experiments[e]
@@ -83,11 +112,12 @@ class Problem:
             self._extra_state[e] = rest_state(plant, x_p, f0)[0]
         x = np.array(self._extra_state[e], float)
         x[0] = x_p
-        x[1] = exp.initial("v_p") or 0.0
+        x[0] += self._offset(e, "x_p")
+        x[1] = (exp.initial("v_p") or 0.0) + self._offset(e, "v_p")
         for i, s in ((2, "p_A"), (3, "p_B")):
             v = exp.initial(s)
             if v is not None:
-                x[i] = v
+                x[i] = v + self._offset(e, s)
         if exp.u_v is not None:
             x[4] = float(np.clip(plant.valve.gain * exp.u_v[0], -1.0, 1.0))
             x[5] = 0.0
@@ -136,6 +166,7 @@ class Problem:
         return out
 
     def residuals(self, z) -> np.ndarray:
+        self.offsets = np.asarray(z[len(self.parameters):], float)
         blocks = self.residual_blocks(self.values(z))
         return np.concatenate([r for b in blocks for r in b.values()])
 
@@ -159,7 +190,8 @@ class FitResult:
 
 
 def _bounds(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
-    b = np.array([p.z_bounds for p in problem.parameters], float)
+    b = np.array([p.z_bounds for p in problem.parameters] + [(-np.inf, np.inf)] * len(problem.slots()),
+                 float).reshape(-1, 2)
     return b[:, 0], b[:, 1]
 
 
@@ -169,7 +201,8 @@ def fit(problem: Problem, z0=None, *, max_nfev: int = 200, progress: Callable | 
     ``progress(iteration, cost, values)`` is called after every iteration.
     """
     lo, hi = _bounds(problem)
-    z0 = np.zeros(len(problem.parameters)) if z0 is None else np.clip(np.asarray(z0, float), lo, hi)
+    n = len(problem.parameters) + len(problem.slots())
+    z0 = np.zeros(n) if z0 is None else np.clip(np.asarray(z0, float), lo, hi)
     pad_lo = np.where(np.isfinite(lo), 1e-9 * np.maximum(1, np.abs(lo)), 0.0)
     pad_hi = np.where(np.isfinite(hi), 1e-9 * np.maximum(1, np.abs(hi)), 0.0)
     z0 = np.where(z0 <= lo, lo + pad_lo, z0)
@@ -183,6 +216,7 @@ def fit(problem: Problem, z0=None, *, max_nfev: int = 200, progress: Callable | 
 
     r = least_squares(problem.residuals, z0, bounds=(lo, hi), method="trf", x_scale=1.0, diff_step=1e-3,
                       max_nfev=max_nfev, callback=callback)
+    problem.offsets = np.asarray(r.x[len(problem.parameters):], float)      # the start of the fitted runs
     return FitResult(np.asarray(r.x, float), float(r.cost), np.asarray(r.jac, float), int(r.fun.size), int(r.nfev),
                      int(r.status), str(r.message))
 
@@ -190,9 +224,11 @@ def fit(problem: Problem, z0=None, *, max_nfev: int = 200, progress: Callable | 
 # =============================================================================
 # intervals
 # =============================================================================
-def covariance(res: FitResult) -> np.ndarray:
-    """Linearized covariance of ``z``: ``s^2 (J^T J)^-1`` (pseudo-inverse where singular)."""
-    return res.s2 * np.linalg.pinv(res.jac.T @ res.jac)
+def covariance(res: FitResult, n: int | None = None) -> np.ndarray:
+    """Linearized covariance of ``z``: ``s^2 (J^T J)^-1`` (pseudo-inverse where singular); the first ``n``
+    rows and columns (the parameters; the start offsets are nuisance parameters, accounted for)."""
+    c = res.s2 * np.linalg.pinv(res.jac.T @ res.jac)
+    return c if n is None else c[:n, :n]
 
 
 def correlation(cov: np.ndarray) -> np.ndarray:
@@ -207,7 +243,7 @@ def correlation(cov: np.ndarray) -> np.ndarray:
 
 def jacobian_intervals(problem: Problem, res: FitResult) -> list[tuple[float, float]]:
     """95 % intervals [SI] from the linearized covariance, mapped through each transform (clipped to bounds)."""
-    sd = np.sqrt(np.maximum(np.diag(covariance(res)), 0.0))
+    sd = np.sqrt(np.maximum(np.diag(covariance(res, len(problem.parameters))), 0.0))
     lo, hi = _bounds(problem)
     out = []
     for i, p in enumerate(problem.parameters):
@@ -221,13 +257,13 @@ def _subproblem(problem: Problem, i: int, zi: float, z_hat: np.ndarray) -> Probl
     p = problem.parameters[i]
     fixed = dict(problem.fixed)
     fixed[p.key] = p.from_z(zi)
-    return Problem(problem.cfg, [q for j, q in enumerate(problem.parameters) if j != i], problem.experiments,
-                   problem.noise, problem.weights, problem.controller, fixed, problem._extra_state)
+    return problem.like(parameters=[q for j, q in enumerate(problem.parameters) if j != i], fixed=fixed,
+                        offsets=None)
 
 
 def _profile_cost(problem: Problem, i: int, zi: float, z_hat: np.ndarray, max_nfev: int) -> float:
     sub = _subproblem(problem, i, zi, z_hat)
-    if not sub.parameters:
+    if not sub.parameters and not sub.slots():
         return 0.5 * float(np.sum(sub.residuals(np.zeros(0)) ** 2))
     return fit(sub, np.delete(z_hat, i), max_nfev=max_nfev).cost
 
@@ -241,7 +277,7 @@ def profile_intervals(problem: Problem, res: FitResult, max_nfev: int = 60, iter
     a side whose profile stays below the threshold up to the bound ends there.
     """
     target = 0.5 * CHI2_95 * res.s2
-    sd = np.sqrt(np.maximum(np.diag(covariance(res)), 1e-12))
+    sd = np.sqrt(np.maximum(np.diag(covariance(res, len(problem.parameters))), 1e-12))
     lo, hi = _bounds(problem)
     out = []
     for i, p in enumerate(problem.parameters):
@@ -286,6 +322,7 @@ def bootstrap_intervals(problem: Problem, res: FitResult, draws: int, seed: int 
     """
     rng = np.random.default_rng(seed)
     values = problem.values(res.z)
+    problem.offsets = np.asarray(res.z[len(problem.parameters):], float)
     fitted = [problem.predict(values, e) for e in range(len(problem.experiments))]
     estimates = []
     for _ in range(draws):
@@ -299,8 +336,7 @@ def bootstrap_intervals(problem: Problem, res: FitResult, draws: int, seed: int 
                 starts = rng.integers(0, max(n - b, 0) + 1, size=int(math.ceil(n / b)))
                 new[s] = fitted[e][s] + np.concatenate([r[k:k + b] for k in starts])[:n]
             exps.append(exp.with_signals(new))
-        pb = Problem(problem.cfg, problem.parameters, exps, problem.noise, problem.weights, problem.controller,
-                     problem.fixed, problem._extra_state)
+        pb = problem.like(experiments=exps, offsets=None)
         try:
             estimates.append(fit(pb, res.z, max_nfev=max_nfev).z)
         except (SimulationFailed, ValueError):
@@ -308,7 +344,7 @@ def bootstrap_intervals(problem: Problem, res: FitResult, draws: int, seed: int 
     if len(estimates) < 2:
         return jacobian_intervals(problem, res), len(estimates)
     z = np.array(estimates)
-    qlo, qhi = np.percentile(z, [2.5, 97.5], axis=0)
+    qlo, qhi = np.percentile(z[:, :len(problem.parameters)], [2.5, 97.5], axis=0)
     return [(p.from_z(a), p.from_z(b)) for p, a, b in zip(problem.parameters, qlo, qhi)], len(estimates)
 
 

@@ -95,7 +95,7 @@ def prepare_identification(cfg: RunConfig, config_path: str, data: list[str], fi
             raise ConfigError("--controller", f"--controller: {method!r} is not one of design.controllers "
                                               f"({', '.join(cfg.controllers)})")
     params: list[Parameter] = []
-    if fit or (frf is None or ident["parameters"]) and ident["parameters"]:
+    if fit or (frf is None and ident["parameters"]):     # --frf alone estimates, without a fit
         given = [parse_fit_option(t) for t in fit] if fit else [(k, v["min"], v["max"])
                                                                  for k, v in ident["parameters"].items()]
         keys = [k for k, _, _ in given]
@@ -198,10 +198,11 @@ def run_identification(inputs: IdentificationInputs, progress: bool = True) -> I
             res = F.fit(problem, res.z, max_nfev=ident["max_evaluations"], progress=bar)
         bar.done(f"fit: {res.nfev} simulations, cost {res.cost:.6g} ({res.message})")
         values = problem.values(res.z)
+        problem.offsets = res.z[len(inputs.parameters):]
         run.result, run.s2 = res, res.s2
         run.estimates = {p.key: values[p.key] for p in inputs.parameters}
         run.ci95_jacobian = F.jacobian_intervals(problem, res)
-        run.correlation = F.correlation(F.covariance(res))
+        run.correlation = F.correlation(F.covariance(res, len(inputs.parameters)))
         how = ident["intervals"]
         if how == "profile":
             run.ci95 = F.profile_intervals(problem, res)
@@ -234,7 +235,7 @@ def _fit_warnings(problem: F.Problem, res: F.FitResult, run: IdentificationRun) 
             if abs(rho[i, j]) > RHO_MAX:
                 out.append(f"{keys[i]} and {keys[j]} are not separable in these data (correlation "
                            f"{rho[i, j]:+.3f}, |rho| > {RHO_MAX}): excite them differently or fix one")
-    for p, z in zip(problem.parameters, res.z):
+    for p, z in zip(problem.parameters, res.z[:len(problem.parameters)]):
         lo, hi = p.z_bounds
         for b, side in ((lo, "lower"), (hi, "upper")):
             if math.isfinite(b) and abs(z - b) <= 1e-6 * max(1.0, abs(b)):

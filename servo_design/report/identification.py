@@ -76,6 +76,8 @@ def _frf_figure(est, path: Path) -> None:
     a3.set_ylim(0, 1.05)
     a3.set_ylabel("coherence", fontsize=8)
     a3.set_xlabel("f [Hz]")
+    if ok.any():            # where the test put energy, and a little beyond
+        a3.set_xlim(est.f[0], min(est.f[-1], 2.0 * est.f[ok].max()))
     a3.grid(True, which="both", alpha=0.3)
     fig.savefig(path, dpi=100)
     plt.close(fig)
