@@ -84,6 +84,9 @@ def prepare_identification(cfg: RunConfig, config_path: str, data: list[str], fi
     if not fit and frf is None and not ident["parameters"]:
         raise ConfigError("--fit", "--fit/--frf: neither given, expected --fit KEY [KEY ...] (or an "
                                    "identification.parameters section) or --frf SIGNAL")
+    if ident["segments"] != 1:
+        raise ConfigError("identification.segments", f"identification.segments: {ident['segments']}: multiple "
+                                                     "shooting is not implemented yet, expected 1")
     plant = cfg.build_plant()
     ref_unit = reference_unit(cfg.design_specs().controlled, plant.is_motor)
     exps = [read_experiment(p, plant.is_motor, ref_unit) for p in data]
