@@ -183,7 +183,7 @@ def run_identification(inputs: IdentificationInputs, progress: bool = True) -> I
     run = IdentificationRun(inputs)
     controller = None
     if inputs.controller is not None:
-        from ..workflow import scheduled_controller
+        from ..stages import scheduled_controller
         controller = scheduled_controller(cfg, inputs.controller, cfg.build_plant())
     noise = [_noise(cfg, e) for e in inputs.experiments]
     problem = F.Problem(cfg, inputs.parameters, inputs.experiments, noise, dict(ident["weights"]), controller)
