@@ -577,7 +577,8 @@ def _check_candidate(g: _GridData, mats, mats_d, meas, specs, idx, step_horizon=
     """
     sub = _subgrid(g, idx)
     k = idx.size
-    pick = lambda M_: M_.reshape((-1,) + M_.shape[2:])[idx][:, None]  # noqa: E731
+    # an explicit leading size: a P controller's state matrices are empty, where -1 cannot be inferred
+    pick = lambda M_: M_.reshape((M_.shape[0] * M_.shape[1],) + M_.shape[2:])[idx][:, None]  # noqa: E731
     ictl = meas.index(specs.controlled)
     ok = np.ones(k, bool)
     full = np.ones(k, bool)
@@ -596,7 +597,7 @@ def _check_candidate(g: _GridData, mats, mats_d, meas, specs, idx, step_horizon=
     okbw = full.copy()
     ov = np.full(k, np.nan)
     if step_horizon is not None and np.any(okbw):
-        fig = _step_batch(sub, *(M_.reshape((-1,) + M_.shape[2:])[idx] for M_ in mats), meas,
+        fig = _step_batch(sub, *(M_.reshape((M_.shape[0] * M_.shape[1],) + M_.shape[2:])[idx] for M_ in mats), meas,
                           np.broadcast_to(step_horizon, (k,)), None if fast is None else np.broadcast_to(fast, (k,)),
                           controlled=specs.controlled)
         ov = fig["overshoot"]
