@@ -7,6 +7,16 @@ temporary folder and prints the stage times, the total and its ratio to the
 Usage::
 
     python benchmarks/run_example.py [CONFIG] [--formats html,pdf] [--tiny] [--repeat N]
+    python benchmarks/run_example.py [CONFIG] --baseline REV [--no-warmup]
+
+``--baseline REV`` checks REV out into a temporary git worktree (removed
+afterwards, also on Ctrl-C) and runs its main job and the current one side by
+side, one after the other on the same machine: each as ``python -m
+servo_design.cli run`` on its own tree's copy of the config (PYTHONPATH on that
+tree) into its own temporary folder. It prints the stage times of both (from
+each run's timings.json), the wall times and the end-to-end ratio. A warm-up run
+of each first fills its numba cache (a fresh checkout compiles the simulator);
+``--no-warmup`` times the cold runs.
 
 ``--tiny`` shrinks the grid to 2 x 2 points, one controller and one detail
 point (the CI smoke test). The first run in a fresh process includes numba
@@ -16,6 +26,10 @@ shows the warm time as well.
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -32,7 +46,11 @@ def main(argv=None) -> int:
     ap.add_argument("--formats", default="html,pdf")
     ap.add_argument("--tiny", action="store_true", help="2 x 2 grid, one controller (CI smoke test)")
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--baseline", metavar="REV", help="also run REV's job from a checkout of REV, side by side")
+    ap.add_argument("--no-warmup", action="store_true", help="--baseline: no warm-up run before the timed ones")
     args = ap.parse_args(argv)
+    if args.baseline:
+        return compare(args.baseline, Path(args.config), args.formats, warmup=not args.no_warmup)
 
     t0 = time.perf_counter()
     from servo_design.config import load_config
@@ -64,6 +82,69 @@ def main(argv=None) -> int:
             print(f"  {name:30s} {v:7.2f} s  ({100 * v / total:4.1f} %)")
         print(f"  {'total run':30s} {total:7.2f} s = {total / BUDGET_S:.2f} x the {BUDGET_S:.0f} s budget; "
               f"{1e3 * total / n_pts:.0f} ms per grid point")
+    return 0
+
+
+def _timed_cli_run(tree: Path, config: Path, out: Path, formats: str) -> tuple[float, dict]:
+    """Wall time [s] of ``servo-design run`` from ``tree`` and that run's timings.json (stage -> s)."""
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    cmd = [sys.executable, "-m", "servo_design.cli", "run", str(config), "--out", str(out), "--quiet",
+           "--formats", formats]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=tree, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode not in (0, 3):           # 3: --strict only; a failed spec is still a finished run
+        tail = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
+        raise RuntimeError(f"servo-design run in {tree} exited {proc.returncode}: {tail}")
+    path = out / "timings.json"
+    return wall, (json.loads(path.read_text()) if path.exists() else {})
+
+
+def compare(rev: str, config: Path, formats: str, warmup: bool = True) -> int:
+    """Run REV's main job and the current one side by side; print stage times and the ratio."""
+    config = config.resolve()
+    try:
+        rel = config.relative_to(ROOT)
+    except ValueError:
+        print(f"--baseline: config {config} is not inside {ROOT}: expected a config of the repository "
+              "(each version runs its own copy)", file=sys.stderr)
+        return 2
+    sha = subprocess.run(["git", "rev-parse", "--verify", "--quiet", f"{rev}^{{commit}}"], cwd=ROOT,
+                         capture_output=True, text=True)
+    if sha.returncode != 0:
+        print(f"--baseline {rev!r}: not a commit of {ROOT}", file=sys.stderr)
+        return 2
+    sha = sha.stdout.strip()
+    tmp = Path(tempfile.mkdtemp(prefix="servo-baseline-"))
+    tree = tmp / "checkout"
+    try:
+        subprocess.run(["git", "worktree", "add", "--detach", "--quiet", str(tree), sha], cwd=ROOT, check=True)
+        base_cfg = tree / rel
+        if not base_cfg.exists():
+            print(f"--baseline {rev}: {rel} does not exist in that revision", file=sys.stderr)
+            return 2
+        runs = {}
+        for label, root, cfg in (("baseline", tree, base_cfg), ("current", ROOT, config)):
+            if warmup:
+                _timed_cli_run(root, cfg, tmp / f"{label}-warmup", formats)
+            runs[label] = _timed_cli_run(root, cfg, tmp / label, formats)
+            print(f"  {label:8s} run done: {runs[label][0]:.2f} s", flush=True)
+    finally:                                     # also on Ctrl-C (KeyboardInterrupt) and errors
+        subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        shutil.rmtree(tmp, ignore_errors=True)
+        subprocess.run(["git", "worktree", "prune"], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    (w_b, t_b), (w_c, t_c) = runs["baseline"], runs["current"]
+    print(f"{rel}: baseline {rev} ({sha[:10]}) vs current ({ROOT.name}), formats {formats}"
+          f"{', after a warm-up run each' if warmup else ', cold (no warm-up)'}")
+    print(f"  {'stage':30s} {'baseline':>9s} {'current':>9s} {'ratio':>7s}")
+    for name in list(t_b) + [k for k in t_c if k not in t_b]:
+        b, c = t_b.get(name), t_c.get(name)
+        fb = f"{b:9.2f}" if b is not None else f"{'-':>9s}"
+        fc = f"{c:9.2f}" if c is not None else f"{'-':>9s}"
+        ratio = f"{b / c:6.1f}x" if b is not None and c else ""
+        print(f"  {name:30s} {fb} {fc} {ratio:>7s}")
+    print(f"  {'wall, end to end (process)':30s} {w_b:9.2f} {w_c:9.2f} {w_b / w_c:6.2f}x   (baseline / current)")
     return 0
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import hashlib
 import math
 import re
@@ -119,7 +120,7 @@ def show(value_si: float, spec_or_unit: ParamSpec | str) -> str:
     if si == "dB" or disp == si:
         return f"{value_si:g} {si}".rstrip()
     try:
-        v = float(Q_(value_si, si or "").to(disp).magnitude)
+        v = _converted(float(value_si), si or "", disp)
     except Exception:  # a display unit pint cannot reach: fall back to SI
         return f"{value_si:g} {si}".rstrip()
     if abs(v) < 1e-12 * max(1.0, abs(value_si)):
@@ -134,6 +135,20 @@ def _raw(value: Any) -> str:
     if isinstance(value, float):
         return f"{value:g}"
     return repr(value) if not isinstance(value, (int, float)) else str(value)
+
+
+# pint's parsing is most of the time of reading a config, and a sweep reads the same texts for every
+# sample: the two pint calls are memoized (pure functions of their arguments; errors are not cached)
+@functools.lru_cache(maxsize=4096)
+def _units_of(text: str) -> str:
+    """pint's name of the unit ``text`` (raises what pint raises)."""
+    return str(Q_(1.0, text).units)
+
+
+@functools.lru_cache(maxsize=4096)
+def _converted(number: float, text: str, unit: str) -> float:
+    """``number`` [``text``] in ``unit`` (raises what pint raises)."""
+    return float(Q_(number, text).to(unit).magnitude)
 
 
 def parse_quantity(value: Any, unit: str, example: str = "") -> float:
@@ -173,8 +188,7 @@ def parse_quantity(value: Any, unit: str, example: str = "") -> float:
     if unit == "dB":
         raise _Problem(f"{value!r} has unit {text}, expected {want}{hint}")
     try:
-        q = Q_(number, text)
-        units = str(q.units)
+        units = _units_of(text)
     except Exception:  # pint raises many types for unreadable units
         raise _Problem(f"cannot read the unit {text!r} of {value!r}, expected {want}{hint}") from None
     # pint treats angles as dimensionless: keep "5 %" out of angles and "60 deg" out of ratios
@@ -183,7 +197,7 @@ def parse_quantity(value: Any, unit: str, example: str = "") -> float:
         raise _Problem(f"{value!r} has unit {text}, expected {want}")
     try:
         # 15 digits: drop the last-bit noise of unit factors (36 mm -> 0.036, not 0.036000000000000004)
-        out = float(f"{float(q.to(unit or 'dimensionless').magnitude):.15g}")
+        out = float(f"{_converted(number, text, unit or 'dimensionless'):.15g}")
     except Exception:
         raise _Problem(f"{value!r} has unit {text}, expected {want}") from None
     if not math.isfinite(out):

@@ -37,9 +37,11 @@ STATE_UNITS = ("m", "m/s", "Pa", "Pa", "-", "1/s")
 # folds them; the values themselves are always passed at run time).
 (P_S, P_T, K1, K2, K3, K4, LAP, EPS, DELTA, W_V, D_V, K_V, F_HS, W_HS, A_A, A_B, STROKE, V0_A, V0_B,
  K_LI, K_LEA, K_LEB, MASS, RHO_OIL, SIGMA, F_C, F_S, C_S, V_E, K_ES, C_ES, W_ES, V_MIN,
- BM_ID, BM1, BM2, BM3, BM4, BM5, P_VAP, W_CAV, VOL_K, K_ENV, C_ENV, X_ENV, N_THETA) = range(46)
+ BM_ID, BM1, BM2, BM3, BM4, BM5, BM_SAT, P_VAP, W_CAV, VOL_K, K_ENV, C_ENV, X_ENV, N_THETA) = range(47)
 # VOL_K: 1 for a cylinder (chamber volumes change with x_p), 0 for a motor (they do not).
 # K_ENV, C_ENV, X_ENV: environment spring and damper on the rod (force servos).
+# BM_SAT: Lee's saturation pressure (fluid.lee_saturation_pressure), packed once: a power per chamber
+# and call is the dearest operation of the compiled right-hand side otherwise.
 
 
 @jitable
@@ -61,7 +63,7 @@ def _model_modulus(p, th):
     """Effective bulk modulus E'(p) [Pa] of the model selected in ``th`` (no cavitation)."""
     m = th[BM_ID]
     if m == 1.0:
-        return fl.bulk_modulus_lee(p, th[BM1], th[BM2], th[BM3], th[BM4], th[BM5])
+        return fl.bulk_modulus_lee(p, th[BM1], th[BM2], th[BM3], th[BM4], th[BM5], th[BM_SAT])
     if m == 2.0:
         return fl.bulk_modulus_hoffmann(p, th[BM1])
     if m == 3.0:
@@ -76,7 +78,7 @@ def _model_slope(p, th):
     """dE'/dp [-] of the model selected in ``th`` (no cavitation)."""
     m = th[BM_ID]
     if m == 1.0:
-        return fl.bulk_modulus_lee_d(p, th[BM1], th[BM2], th[BM3], th[BM4], th[BM5])
+        return fl.bulk_modulus_lee_d(p, th[BM1], th[BM2], th[BM3], th[BM4], th[BM5], th[BM_SAT])
     if m == 2.0:
         return fl.bulk_modulus_hoffmann_d(p, th[BM1])
     if m == 3.0:
@@ -213,7 +215,7 @@ def plant_jacobian_entries(x_p, v_p, p_A, p_B, x_v, v_v, u_v, f_ext, th):
     # spool
     w = th[W_V]
     d6_dxv = -w * w + 0.0 * x_v
-    d6_dvv = -w * w * th[F_HS] * smooth_sign_d(v_v, th[W_HS]) - 2.0 * th[D_V] * w
+    d6_dvv = (-w * w * th[F_HS] * smooth_sign_d(v_v, th[W_HS]) if th[F_HS] != 0.0 else 0.0 * v_v) - 2.0 * th[D_V] * w
     one = 1.0 + 0.0 * x_p
     return (one, d2_dx, d2_dv, a_a / m, -a_b / m,
             d3_dx, d3_dv, d3_dpa, d3_dpb, d3_dxv,
@@ -600,6 +602,8 @@ class HydraulicServoPlant:
         th[[K_ES, C_ES, W_ES, V_MIN]] = c.end_stop_stiffness, c.end_stop_damping, c.end_stop_width, \
             self.options.min_volume
         th[BM_ID:BM5 + 1] = self.fluid.bulk_modulus_args()
+        if th[BM_ID] == 1.0:
+            th[BM_SAT] = fl.lee_saturation_pressure(th[BM1], th[BM2], th[BM3], th[BM5])
         th[[P_VAP, W_CAV]] = self.fluid.vapour_pressure, self.fluid.cavitation_width
         th[VOL_K] = 1.0
         e = self.environment

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 
 @dataclass
@@ -103,27 +104,169 @@ def _grid_margins(an, lin, local, _SS, _plant_for):
     PM and GM of smallest magnitude. Stability comes from the closed-loop eigenvalues.
     """
     from . import margins as mgn
-    loops, poles, stable = [], [], True
+    loops, a_cl = [], []
     for ij, d in local.items():
         k = _SS(d["A"], d["B"], d["C"], d["D"])
         P = _plant_for(lin, ij, d["measured"])
         loops.append((P, k, d["n_ref"]))
-        A_cl = an.closed_loop(P, k, d["n_ref"])[0]
-        ev = np.linalg.eigvals(A_cl)
-        poles.append(np.concatenate([np.linalg.eigvals(P.A), ev]))
-        stable &= bool(np.all(ev.real < an.MARGINAL * max(1.0, float(np.max(np.abs(ev))))))
+        a_cl.append(an.closed_loop(P, k, d["n_ref"])[0])
+    stack = _LoopStack.of(loops)
+    if stack is None:                 # loops of unequal structure: one at a time
+        poles = [np.concatenate([np.linalg.eigvals(P.A), np.linalg.eigvals(A)]) for (P, _, _), A in zip(loops, a_cl)]
+        evs = [np.linalg.eigvals(A) for A in a_cl]
+    else:                             # one LAPACK call per stack (the same per-matrix routine)
+        ev_p, ev_cl = np.linalg.eigvals(stack.PA), np.linalg.eigvals(np.array(a_cl))
+        poles, evs = [np.concatenate([a, b]) for a, b in zip(ev_p, ev_cl)], list(ev_cl)
+    stable = all(bool(np.all(ev.real < an.MARGINAL * max(1.0, float(np.max(np.abs(ev)))))) for ev in evs)
     omega = an.frequency_grid(np.concatenate(poles))
-    L = np.array([an.loop_response(P, k, omega, n_ref=n) for P, k, n in loops])
+    if stack is None:
+        L = np.array([an.loop_response(P, k, omega, n_ref=n) for P, k, n in loops])
 
-    def Lfun(q, w):
-        out = np.empty(q.size, complex)
-        for k_ in np.unique(q):
-            at = q == k_
-            P, k, n = loops[k_]
-            out[at] = an.loop_response(P, k, w[at], n_ref=n)
-        return out
+        def Lfun(q, w):
+            out = np.empty(q.size, complex)
+            for k_ in np.unique(q):
+                at = q == k_
+                P, k, n = loops[k_]
+                out[at] = an.loop_response(P, k, w[at], n_ref=n)
+            return out
+    else:
+        L, Lfun = stack.on_grid(an, omega), stack.at
     b, _ = mgn.margins_batch(omega, L, Lfun)
     return [float(x) for x in b["pm"]], [float(x) for x in b["gm"]], stable
+
+
+@dataclass
+class _LoopStack:
+    """Loops ``L = -K_y P`` of equal structure, their matrices stacked over the loops.
+
+    What :func:`analysis.loop_response` computes for one continuous loop, for all of them at
+    once, through the Hessenberg form of each system (:class:`_Hessenberg`): the grid of a
+    Monte-Carlo sample, one batched complex solve per frequency and loop before, cost more
+    than all its other work together.
+    """
+
+    PA: np.ndarray   # (N, n, n)
+    PB: np.ndarray   # (N, n, 1): the valve command column
+    PC: np.ndarray   # (N, p, n)
+    PD: np.ndarray   # (N, p, 1)
+    KA: np.ndarray   # (N, nk, nk)
+    KB: np.ndarray   # (N, nk, p): the measured inputs' columns
+    KC: np.ndarray   # (N, 1, nk)
+    KD: np.ndarray   # (N, 1, p)
+
+    @classmethod
+    def of(cls, loops) -> "_LoopStack | None":
+        """The stack of ``loops`` [(plant, controller, n_ref)], or None if their shapes differ."""
+        parts = []
+        for P, k, n in loops:
+            nk = int(np.shape(k.A)[0]) if np.size(k.A) else 0
+            KD = np.asarray(k.D, float).reshape(1, -1)[:, n:]
+            KB = np.asarray(k.B, float).reshape(nk, -1)[:, n:] if nk else np.zeros((0, KD.shape[1]))
+            parts.append((np.asarray(P.A, float), np.asarray(P.B, float)[:, :1], np.asarray(P.C, float),
+                          np.asarray(P.D, float)[:, :1], np.asarray(k.A, float).reshape(nk, nk), KB,
+                          np.asarray(k.C, float).reshape(1, nk), KD))
+        if not parts or any(tuple(M.shape for M in q) != tuple(M.shape for M in parts[0]) for q in parts):
+            return None
+        return cls(*(np.array(col) for col in zip(*parts)))
+
+    def __post_init__(self):
+        self._p = _Hessenberg.of(self.PA, self.PB, self.PC, self.PD)
+        self._k = _Hessenberg.of(self.KA, self.KB, self.KC, self.KD)
+
+    def on_grid(self, an, omega) -> np.ndarray:
+        """L (N, n_w) on the frequencies ``omega`` [rad/s]."""
+        omega = np.asarray(omega, float)
+        N = self.PA.shape[0]
+        return self.at(np.repeat(np.arange(N), omega.size), np.tile(omega, N)).reshape(N, omega.size)
+
+    def at(self, q, w) -> np.ndarray:
+        """L of loop ``q[k]`` at ``w[k]`` [rad/s] (1-D arrays of equal length), complex."""
+        s = 1j * np.asarray(w, float)
+        return -np.sum(self._k(q, s)[:, 0, :] * self._p(q, s)[:, :, 0], axis=-1)
+
+
+@dataclass
+class _Hessenberg:
+    """``G_k(s) = C_k (s I - A_k)^-1 B_k + D_k`` of a stack of systems, zipped: system ``q[j]``
+    at ``s[j]``.
+
+    Each ``A = Q H Q^T`` with ``H`` upper Hessenberg (orthogonal, computed once), so
+    ``G(s) = (C Q) (s I - H)^-1 (Q^T B) + D``, and ``s I - H`` is eliminated with the row
+    interchanges of partial pivoting (only neighbouring rows can swap), vectorized over all
+    points at once: O(n^2) per point (the method of SLICOT's TB05AD, which python-control
+    uses for frequency responses), instead of one small LAPACK solve each. Backward stable as
+    that solve; the two agree to rounding.
+    """
+
+    H: np.ndarray    # (N, n, n)
+    QB: np.ndarray   # (N, n, m)
+    CQ: np.ndarray   # (N, p, n)
+    D: np.ndarray    # (N, p, m)
+
+    @classmethod
+    def of(cls, A, B, C, D) -> "_Hessenberg":
+        from scipy.linalg import hessenberg
+        if A.shape[-1] == 0:
+            return cls(A, B, C, D)
+        H, QB, CQ = np.empty_like(A), np.empty_like(B), np.empty_like(C)
+        for k in range(A.shape[0]):
+            H[k], Q = hessenberg(A[k], calc_q=True)
+            QB[k], CQ[k] = Q.T @ B[k], C[k] @ Q
+        return cls(H, QB, CQ, D)
+
+    def __call__(self, q, s) -> np.ndarray:
+        """(k, p, m) complex."""
+        if self.H.shape[-1] == 0:
+            return self.D[q].astype(complex)
+        q = np.ascontiguousarray(q, dtype=np.int64)
+        out = np.empty((q.size,) + self.D.shape[1:], complex)
+        _hessenberg_response(self.H, self.QB, self.CQ, self.D, q, np.ascontiguousarray(s, complex), out)
+        return out
+
+
+@njit(cache=True)
+def _hessenberg_response(H, QB, CQ, D, q, s, out):
+    """out[k] = CQ[q_k] (s_k I - H[q_k])^-1 QB[q_k] + D[q_k] (see :class:`_Hessenberg`), compiled."""
+    n = H.shape[1]
+    m = QB.shape[2]
+    p = CQ.shape[1]
+    M = np.empty((n, n), np.complex128)
+    x = np.empty((n, m), np.complex128)
+    for k in range(q.size):
+        g = q[k]
+        for i in range(n):
+            for j in range(n):
+                M[i, j] = -H[g, i, j]
+            M[i, i] += s[k]
+            for c in range(m):
+                x[i, c] = QB[g, i, c]
+        for j in range(n - 1):
+            if abs(M[j + 1, j]) > abs(M[j, j]):
+                for c in range(j, n):
+                    t = M[j, c]
+                    M[j, c] = M[j + 1, c]
+                    M[j + 1, c] = t
+                for c in range(m):
+                    t = x[j, c]
+                    x[j, c] = x[j + 1, c]
+                    x[j + 1, c] = t
+            lj = M[j + 1, j] / M[j, j]
+            for c in range(j + 1, n):
+                M[j + 1, c] -= lj * M[j, c]
+            for c in range(m):
+                x[j + 1, c] -= lj * x[j, c]
+        for i in range(n - 1, -1, -1):
+            for c in range(m):
+                acc = x[i, c]
+                for j in range(i + 1, n):
+                    acc -= M[i, j] * x[j, c]
+                x[i, c] = acc / M[i, i]
+        for r in range(p):
+            for c in range(m):
+                acc = D[g, r, c] + 0j
+                for i in range(n):
+                    acc += CQ[g, r, i] * x[i, c]
+                out[k, r, c] = acc
 
 
 def _nonlinear(cfg, plant, nominal, m) -> dict[str, Any]:

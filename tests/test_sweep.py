@@ -297,3 +297,28 @@ def test_flat_summary_takes_the_lowest_pressures_as_the_worst():
     assert row["pid.nl.step.p_min.worst"] == 3e6
     assert row["pid.nl.step.p_S_min.worst"] == 1.9e7
     assert row["pid.nl.step.overshoot_pct.worst"] == 4.0
+
+
+def test_stacked_loop_response_matches_python_control():
+    """The Monte-Carlo margins' stacked Hessenberg evaluation of L = -K_y P equals python-control's
+    frequency response of the same loop (an independent evaluation), also where the elimination
+    pivots (a stiff random plant) and with a static controller."""
+    import control as ct
+
+    from servo_design.robustness import _LoopStack
+    from servo_design.workflow import _SS
+    rng = np.random.default_rng(3)
+    w = np.logspace(-2, 4, 37)
+    for nk in (2, 0):
+        loops, ref = [], []
+        for _ in range(3):
+            A = rng.standard_normal((6, 6)) * np.logspace(0, 3, 6)[:, None] - 50 * np.eye(6)
+            P = _SS(A, rng.standard_normal((6, 1)), rng.standard_normal((2, 6)), np.zeros((2, 1)))
+            k = _SS(-np.diag(rng.uniform(1, 100, nk)), rng.standard_normal((nk, 3)), rng.standard_normal((1, nk)),
+                    rng.standard_normal((1, 3)))
+            loops.append((P, k, 1))
+            Pc = ct.ss(P.A, P.B, P.C, P.D)
+            Kc = ct.ss(k.A, k.B[:, 1:], k.C, k.D[:, 1:]) if nk else ct.ss(k.D[:, 1:])
+            ref.append(-np.squeeze(ct.frequency_response(Kc * Pc, w).complex))
+        got = _LoopStack.of(loops).on_grid(None, w)
+        np.testing.assert_allclose(got, np.array(ref), rtol=1e-9, atol=0)

@@ -41,7 +41,7 @@ def lee_saturation_pressure(a1, a2, a3, p_max):
 
 
 @jitable
-def bulk_modulus_lee(p, a1=0.5, a2=90.0, a3=3.0, E_max=1.8e9, p_max=2.8e7):
+def bulk_modulus_lee(p, a1=0.5, a2=90.0, a3=3.0, E_max=1.8e9, p_max=2.8e7, p_sat=-1.0):
     """Effective bulk modulus of Lee (1977), thesis eq. 3.1.12 [Pa].
 
     ``E'(p) = a1 E_max log10(a2 p / p_max + a3)``. The thesis's eqs.
@@ -60,15 +60,22 @@ def bulk_modulus_lee(p, a1=0.5, a2=90.0, a3=3.0, E_max=1.8e9, p_max=2.8e7):
         Bulk modulus of the pure oil [Pa].
     p_max : float
         Reference maximum pressure [Pa].
+    p_sat : float
+        The saturation pressure [Pa] if known (the plant stores it with its
+        parameters: the power costs more than the rest of the formula in a
+        compiled right-hand side); negative: computed here.
     """
-    pc = np.minimum(np.maximum(p, 0.0), lee_saturation_pressure(a1, a2, a3, p_max))
+    if p_sat < 0.0:
+        p_sat = lee_saturation_pressure(a1, a2, a3, p_max)
+    pc = np.minimum(np.maximum(p, 0.0), p_sat)
     return a1 * E_max * np.log10(a2 * pc / p_max + a3)
 
 
 @jitable
-def bulk_modulus_lee_d(p, a1=0.5, a2=90.0, a3=3.0, E_max=1.8e9, p_max=2.8e7):
+def bulk_modulus_lee_d(p, a1=0.5, a2=90.0, a3=3.0, E_max=1.8e9, p_max=2.8e7, p_sat=-1.0):
     """dE'/dp of :func:`bulk_modulus_lee` [-] (zero where the pressure is clamped)."""
-    p_sat = lee_saturation_pressure(a1, a2, a3, p_max)
+    if p_sat < 0.0:
+        p_sat = lee_saturation_pressure(a1, a2, a3, p_max)
     inside = (p > 0.0) & (p < p_sat)
     return inside * a1 * E_max * a2 / (p_max * np.log(10.0) * (a2 * p / p_max + a3))
 

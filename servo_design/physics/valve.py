@@ -173,7 +173,8 @@ def spool_acceleration(x_v, v_v, u_v, omega_v, damping, gain, hysteresis, hyst_w
     hyst_width : float
         Smoothing velocity of the hysteresis sign [1/s].
     """
-    hyst = hysteresis * np.tanh(v_v / hyst_width)
+    # (no tanh without hysteresis, the default: it is the dearest term of a compiled right-hand side)
+    hyst = hysteresis * np.tanh(v_v / hyst_width) if hysteresis != 0.0 else 0.0 * v_v
     return omega_v * omega_v * (gain * u_v - x_v - hyst) - 2.0 * damping * omega_v * v_v
 
 
