@@ -318,7 +318,7 @@ def test_stacked_loop_response_matches_python_control():
                     rng.standard_normal((1, 3)))
             loops.append((P, k, 1))
             Pc = ct.ss(P.A, P.B, P.C, P.D)
-            Kc = ct.ss(k.A, k.B[:, 1:], k.C, k.D[:, 1:]) if nk else ct.ss(k.D[:, 1:])
+            Kc = ct.ss(k.A, k.B[:, 1:], k.C, k.D[:, 1:]) if nk else ct.ss([], [], [], k.D[:, 1:])
             ref.append(-np.squeeze(ct.frequency_response(Kc * Pc, w).complex))
         got = _LoopStack.of(loops).on_grid(None, w)
         np.testing.assert_allclose(got, np.array(ref), rtol=1e-9, atol=0)
