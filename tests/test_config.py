@@ -100,7 +100,7 @@ def test_industrial_resolved_values():
     np.testing.assert_allclose(cfg.grid_positions, np.linspace(0.05, 0.45, 5), rtol=1e-14)
     np.testing.assert_allclose(cfg.grid_load_pressures, [-50e5, 25e5, 100e5], rtol=1e-14)
     assert cfg.grid_load_forces is None
-    assert cfg.controllers == ["pid", "lqi", "state_feedback"]
+    assert cfg.controllers == ["pid"]
     assert cfg.scenarios == [{"type": "step", "size": 0.005}, {"type": "load_step", "force": 5000.0}]
     assert cfg.report_formats == ["html", "pdf"]
     assert cfg.detail_points == "corners"

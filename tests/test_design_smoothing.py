@@ -62,7 +62,7 @@ def test_gain_jumps_and_sign_changes_closed_form():
 def _grid(name):
     cfg = load_config(CONFIGS / f"{name}.yaml")
     plant = cfg.build_plant()
-    from servo_design.workflow import grid_axes
+    from servo_design.stages import grid_axes
     positions, load_axis, loads = grid_axes(cfg)
     kw = {"load_pressures": loads} if load_axis == "p_L" else {"load_forces": loads}
     return cfg, linearize_grid(plant, positions, outputs=("x_p",), **kw)

@@ -306,7 +306,7 @@ def test_stacked_loop_response_matches_python_control():
     import control as ct
 
     from servo_design.robustness import _LoopStack
-    from servo_design.workflow import _SS
+    from servo_design.analysis.loops import PlainSS as _SS
     rng = np.random.default_rng(3)
     w = np.logspace(-2, 4, 37)
     for nk in (2, 0):

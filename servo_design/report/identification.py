@@ -100,7 +100,8 @@ def write_figures(run, folder: Path) -> list[tuple[str, str]]:
             out.append((f, f"Residuals, measured minus simulated: {name}"))
     if run.correlation is not None and len(run.estimates) > 1:
         _correlation_figure(list(run.estimates), run.correlation, folder / "correlation.png")
-        out.append(("correlation.png", "Correlation of the estimates (linearized)"))
+        # first: it is small, and at the end it would sit alone on a page
+        out.insert(0, ("correlation.png", "Correlation of the estimates (linearized)"))
     if run.frf is not None:
         _frf_figure(run.frf, folder / "frf.png")
         out.append(("frf.png", f"Frequency response {run.frf.signal}/u_v: {run.frf.method} estimate (points; grey "
@@ -119,6 +120,9 @@ td { overflow-wrap: anywhere; }
 th, td { text-align: left; padding: 0.25em 0.7em; border-bottom: 1px solid #ddd; vertical-align: top; }
 th { font-weight: 600; white-space: nowrap; } td.num { text-align: right; font-variant-numeric: tabular-nums; }
 figure { margin: 1.5em 0; page-break-inside: avoid; } img { max-width: 100%; }
+td.key code { white-space: nowrap; font-size: 0.95em; }
+@media print { body { max-width: none; margin: 0; padding: 0; font-size: 10pt; }
+  figure { margin: 0.6em 0; } figure img { max-height: 11.5cm; width: auto; } }
 figcaption { color: #555; font-size: 0.9em; } code { background: #f4f4f4; padding: 0 0.2em; } .warn { color: #a30; }
 </style></head><body>
 <h1>Identification: {{ name }}</h1>
@@ -127,7 +131,7 @@ figcaption { color: #555; font-size: 0.9em; } code { background: #f4f4f4; paddin
 {% if params %}<h2>Parameters</h2>
 <table><tr><th>key</th><th>initial</th><th>estimate</th><th>95 % ({{ method }})</th><th>95 % (Jacobian)</th>
 <th>bounds</th></tr>
-{% for p in params %}<tr><td><code>{{ p[0] }}</code></td>{% for c in p[1:] %}<td class="num">{{ c }}</td>{% endfor %}</tr>
+{% for p in params %}<tr><td class="key"><code>{{ p[0] }}</code></td>{% for c in p[1:] %}<td class="num">{{ c }}</td>{% endfor %}</tr>
 {% endfor %}</table>
 <p>{{ interval_text }}</p>
 {% if corr %}<h3>Correlation</h3><table><tr><th></th>{% for k in keys %}<th>{{ k }}</th>{% endfor %}</tr>
