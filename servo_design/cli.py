@@ -294,6 +294,23 @@ def _locked(out_dir: Path, option: str, what: str, work):
         return _failure_code(e, what), None
 
 
+def _folder_job(args, cfg, what: str, protect: list, work):
+    """``work(out_dir, option)`` into ``--out`` (default ``reports/<name>-<what>``), checked, then under its lock.
+
+    Returns (exit code or None, the result, out_dir); the result's warnings are printed to stderr.
+    """
+    out_dir = Path(args.out) if args.out else Path("reports") / f"{cfg.name}-{what}"
+    option = "--out" if args.out else "output folder (default)"
+    from .outputs import check_target
+    check_target(out_dir, option=option, protect=protect)
+    # the folder was checked above; atomic_folder checks it again before the swap
+    code, result = _locked(out_dir, option, what, lambda: work(out_dir, option))
+    if code is None:
+        for w in result.warnings:
+            print(f"warning: {w}", file=sys.stderr)
+    return code, result, out_dir
+
+
 def cmd_run(args) -> int:
     cfg = _load(args.config)
     formats = _formats(args.formats, cfg.report_formats)
@@ -352,21 +369,15 @@ def cmd_simulate(args) -> int:
     from .simulation import error_text, prepare_simulation, run_simulation, write_simulation
     inputs = prepare_simulation(cfg, command=args.command_file, reference=args.reference, profile=args.profile,
                                 controller=args.controller, open_loop=args.open_loop)   # all input checked here
-    out_dir = Path(args.out) if args.out else Path("reports") / f"{cfg.name}-simulate"
-    option = "--out" if args.out else "output folder (default)"
-    protect = [args.config] + [f for f in (args.command_file, args.reference) if f]
-    from .outputs import check_target
-    check_target(out_dir, option=option, protect=protect)
 
-    def work():          # the folder was checked above; atomic_folder checks it again before the swap
+    def work(out_dir, option):
         sim = run_simulation(cfg, inputs)
         write_simulation(sim, out_dir, option)
         return sim
-    code, sim = _locked(out_dir, option, "simulate", work)
+    code, sim, out_dir = _folder_job(args, cfg, "simulate",
+                                     [args.config] + [f for f in (args.command_file, args.reference) if f], work)
     if code is not None:
         return code
-    for w in sim.warnings:
-        print(f"warning: {w}", file=sys.stderr)
     text = error_text(sim)
     if text:
         print(text)
@@ -380,20 +391,14 @@ def cmd_identify(args) -> int:
     from .identification.workflow import prepare_identification, run_identification, summary, write_identification
     inputs = prepare_identification(cfg, args.config, args.data, fit=args.fit, frf=args.frf,
                                     validate=args.validate, controller=args.controller)   # all input checked here
-    out_dir = Path(args.out) if args.out else Path("reports") / f"{cfg.name}-identify"
-    option = "--out" if args.out else "output folder (default)"
-    from .outputs import check_target
-    check_target(out_dir, option=option, protect=[args.config, *args.data, *(args.validate or [])])
 
-    def work():          # the folder was checked above; atomic_folder checks it again before the swap
+    def work(out_dir, option):
         run = run_identification(inputs, progress=not args.quiet)
         write_identification(run, out_dir, option, formats=tuple(formats))
         return run
-    code, run = _locked(out_dir, option, "identify", work)
+    code, run, out_dir = _folder_job(args, cfg, "identify", [args.config, *args.data, *(args.validate or [])], work)
     if code is not None:
         return code
-    for w in run.warnings:
-        print(f"warning: {w}", file=sys.stderr)
     for line in summary(run):          # the result (--quiet silences the progress only)
         print(line)
     print(f"done: {out_dir}")
