@@ -529,9 +529,10 @@ def _analyze_batch(g: _GridData, Ak, Bk, Ck, Dk, measured, controlled, dt=None, 
     return out
 
 
-def _step_batch(g: _GridData, A, B, C, D, measured, horizon, fast=None, controlled="x_p"):
-    """Unit-step figures (overshoot [fraction], settling time [s]) of r -> ``controlled`` for
-    controllers (leading axes (N,), inputs [r, measured...]) on the scaled plants of ``g``."""
+def _step_batch(g: _GridData, A, B, C, D, measured, horizon, fast=None, controlled="x_p", band=0.02):
+    """Unit-step figures (overshoot [fraction], settling time [s] into ``band`` of the step) of
+    r -> ``controlled`` for controllers (leading axes (N,), inputs [r, measured...]) on the
+    scaled plants of ``g``."""
     n1, n2, n, _ = g.A.shape
     N = n1 * n2
     T = np.diag(g.scales)
@@ -555,7 +556,7 @@ def _step_batch(g: _GridData, A, B, C, D, measured, horizon, fast=None, controll
                             f + np.linspace(0.0, 1.0, 151)[None, 1:] * (h - f)], axis=-1)
     with np.errstate(all="ignore"):
         y = an.step_batch(Acl, Bref, Ccl, t)[..., 0]
-    return an.step_figures(t, y)
+    return an.step_figures(t, y, band=band)
 
 
 def _subgrid(g: _GridData, idx) -> _GridData:
@@ -567,13 +568,14 @@ def _subgrid(g: _GridData, idx) -> _GridData:
 
 
 def _check_candidate(g: _GridData, mats, mats_d, meas, specs, idx, step_horizon=None, fast=None,
-                     settling_limit=None):
+                     settling_limit=None, settling_band=0.02):
     """Exact check of one candidate design at the points ``idx``: (ok, okbw, full, pm, overshoot).
 
     ``ok``: stable with |PM|, |GM_dB| and Ms met (no tolerance), continuous and sampled;
     ``okbw``: also the bandwidth (+10 %); ``full``: also, with ``step_horizon`` [s], the
     step overshoot (within STEP_OVERSHOOT_SHARE of the spec) and settling time (the spec, or
-    ``settling_limit`` [s] per point without one). ``fast`` [s]: the span sampled densely.
+    ``settling_limit`` [s] per point without one) into ``settling_band`` of the step (the verdict's
+    2 %, or less to leave room for the nonlinear plant). ``fast`` [s]: the span sampled densely.
     """
     sub = _subgrid(g, idx)
     k = idx.size
@@ -598,7 +600,7 @@ def _check_candidate(g: _GridData, mats, mats_d, meas, specs, idx, step_horizon=
     if step_horizon is not None and np.any(okbw):
         fig = _step_batch(sub, *(M_.reshape((-1,) + M_.shape[2:])[idx] for M_ in mats), meas,
                           np.broadcast_to(step_horizon, (k,)), None if fast is None else np.broadcast_to(fast, (k,)),
-                          controlled=specs.controlled)
+                          controlled=specs.controlled, band=settling_band)
         ov = fig["overshoot"]
         if specs.overshoot is not None:
             full &= ov <= STEP_OVERSHOOT_SHARE * specs.overshoot
@@ -709,7 +711,16 @@ def PF_SPECS(specs):
 #: (the rest is left for the nonlinear plant: friction, valve flow nonlinearity).
 STEP_OVERSHOOT_SHARE = 0.8
 #: Integral-corner caps w_c / w_i tried by the grid PI/PID tuner (besides none).
-INTEGRAL_CAPS = (3.0, 6.0, 12.0, 25.0, 50.0, 100.0)
+INTEGRAL_CAPS = (3.0, 6.0, 12.0, 25.0, 50.0, 100.0, 200.0, 400.0)
+#: Share of the 2 % settling band the linear step of a PI/PID position loop may use: its slow
+#: integral tail must settle into 1 % of the step within the settling spec. The rest is left
+#: for Coulomb and Stribeck friction, which the linear model lacks: break-away delays the rise,
+#: so the error-form integral (b = 1, the only schedulable form) charges more than in the linear
+#: loop; the piston then stops beyond the target, held there by that charge (u = Kp e + z1 = 0),
+#: and creeps back at the integral's pace, w_i = Ki / Kp, seconds for the weak integrals that keep
+#: a type-2 loop's linear overshoot within the spec. The creep is outside the 2 % band unless the
+#: linear tail leaves it room (the industrial example: 1.5-2.5 % with the tail at 1.6-2.9 %).
+SETTLING_BAND_SHARE = 0.5
 
 
 def _pressure_signals(measured):
@@ -878,6 +889,7 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
         k_pl = best_k
         close_pressure_loop(k_pl)
     betas = (None,) + (INTEGRAL_CAPS if kind != "p" else ())
+    band = 0.02 * (SETTLING_BAND_SHARE if kind != "p" and specs.loop == "position" else 1.0)
     cands = {}
 
     def evaluate(k, idx):
@@ -885,7 +897,7 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
             cands[k] = candidate(betas[k])
         cd = cands[k]
         return _check_candidate(g, cd["mats"], cd["mats_d"], meas, specs, idx, cd["horizon"][idx],
-                                fast=cd["fast"][idx], settling_limit=cd["ts_limit"][idx])
+                                fast=cd["fast"][idx], settling_limit=cd["ts_limit"][idx], settling_band=band)
     def gains_of(k):
         if k not in cands:
             cands[k] = candidate(betas[k])
