@@ -711,7 +711,10 @@ def PF_SPECS(specs):
 #: (the rest is left for the nonlinear plant: friction, valve flow nonlinearity).
 STEP_OVERSHOOT_SHARE = 0.8
 #: Integral-corner caps w_c / w_i tried by the grid PI/PID tuner (besides none).
-INTEGRAL_CAPS = (3.0, 6.0, 12.0, 25.0, 50.0, 100.0, 200.0, 400.0)
+INTEGRAL_CAPS = (3.0, 6.0, 12.0, 25.0, 50.0, 100.0)
+#: Weaker caps tried besides, for position loops only (see SETTLING_BAND_SHARE); a force or
+#: velocity loop must track ramps and keeps the caps above.
+POSITION_INTEGRAL_CAPS = (200.0, 400.0)
 #: Share of the 2 % settling band the linear step of a PI/PID position loop may use: its slow
 #: integral tail must settle into 1 % of the step within the settling spec. The rest is left
 #: for Coulomb and Stribeck friction, which the linear model lacks: break-away delays the rise,
@@ -888,8 +891,9 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
             best_k, best = np.where(better, k_try, best_k), np.where(better, short, best)
         k_pl = best_k
         close_pressure_loop(k_pl)
-    betas = (None,) + (INTEGRAL_CAPS if kind != "p" else ())
-    band = 0.02 * (SETTLING_BAND_SHARE if kind != "p" and specs.loop == "position" else 1.0)
+    position_i = kind != "p" and specs.loop == "position"
+    betas = (None,) + (INTEGRAL_CAPS if kind != "p" else ()) + (POSITION_INTEGRAL_CAPS if position_i else ())
+    band = 0.02 * (SETTLING_BAND_SHARE if position_i else 1.0)
     cands = {}
 
     def evaluate(k, idx):
