@@ -483,6 +483,16 @@ SPEC_PARAMS = {
     "valve_command_limit": ParamSpec("Largest valve command |u_v| the step may demand", "", 1.0, 0.0, 1.0,
                                      low_open=True, display="%"),
 }
+#: ``design.robustness``: the box of plant variations whose corners every design must also pass
+#: (servo_design.analysis.robust); 0 leaves a parameter out.
+ROBUSTNESS_PARAMS = {
+    "bulk_modulus": ParamSpec("Relative variation of the effective bulk modulus E'(p), in every bulk-modulus "
+                              "model (corners E' x (1 -+ x))", "", 0.3, 0.0, 0.9, display="%"),
+    "mass": ParamSpec("Relative variation of the moving mass (a motor: its inertia)", "", 0.2, 0.0, 0.9,
+                      display="%"),
+    "valve_frequency": ParamSpec("Relative variation of the valve's natural frequency", "", 0.2, 0.0, 0.9,
+                                 display="%"),
+}
 SENSOR_PARAMS = {
     "position_noise": ParamSpec("Standard deviation of the position measurement noise", "m", 0.0, 0.0, 0.1,
                                 display="um"),
@@ -591,6 +601,13 @@ def _detail_points(v):
             raise _Problem(f"{_raw(item)[:60]} is not a pair [i, j] of grid indices >= 0", (i,))
         out.append(tuple(item))
     return out
+
+
+def _delay(v):
+    from .design.specs import MAX_DELAY
+    if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_DELAY:
+        raise _Problem(f"{_raw(v)[:40]} is not a whole number of samples in 0 ... {MAX_DELAY}")
+    return v
 
 
 def _measured(v):
@@ -827,7 +844,13 @@ def _build_schema():
     _SCHEMA["design.measured"] = ("Measured outputs fed back: " + ", ".join(MEASURED) + " (default [x_p])", False)
     _SCHEMA["design.controllers"] = ("Controllers to design at every grid point: " + ", ".join(CONTROLLERS)
                                      + " (default [pid])", False)
+    robust = _section("design.robustness", "RobustnessConfig", ROBUSTNESS_PARAMS)
+    _SCHEMA["design.computation_delay"] = ("Samples from the measurement to the valve command it produces "
+                                           "(default 1: written at the next tick, as on a PLC or servo drive); "
+                                           "in the sampled analysis, the simulation and the export", False)
     design = _section("design", "DesignConfig", DESIGN_PARAMS, {
+        "computation_delay": _v(_delay),
+        "robustness": _sub(robust),
         "loop": _v(_choice(LOOPS, "a loop")),
         "measured": _v(_list_of(_measured, "outputs")),
         "controllers": _v(_list_of(_choice(CONTROLLERS, "a controller"), "controllers")),
@@ -1025,7 +1048,12 @@ class RunConfig:
         from .design.specs import DesignSpecs
         d = self.design
         return DesignSpecs(loop=d["loop"], measured=tuple(d["measured"]), sample_time=d["sample_time"],
-                           **d["specs"])
+                           computation_delay=d["computation_delay"], **d["specs"])
+
+    @property
+    def robustness(self) -> dict[str, float]:
+        """``design.robustness`` in SI fractions: ``{bulk_modulus, mass, valve_frequency}`` [-]."""
+        return dict(self.design["robustness"])
 
     def resolved_parameters(self) -> dict[str, Any]:
         """Every parameter in SI, nested like the config (JSON-ready)."""
@@ -1051,7 +1079,8 @@ class RunConfig:
         out["operating_grid"] = grid
         out["design"] = {"loop": self.design["loop"], "measured": list(self.design["measured"]),
                          "sample_time": self.design["sample_time"], "controllers": list(self.controllers),
-                         "specs": dict(self.design["specs"])}
+                         "computation_delay": self.design["computation_delay"],
+                         "robustness": dict(self.design["robustness"]), "specs": dict(self.design["specs"])}
         out["verification"] = {"scenarios": [dict(s) for s in self.scenarios], "sensor": dict(self.sensor)}
         out["report"] = {"formats": list(self.report_formats), "detail_points": self.detail_points_mode,
                          "detail_pairs": [list(p) for p in self.detail_pairs]}
@@ -1286,9 +1315,12 @@ def _design(m) -> dict[str, Any]:
         path = "design.measured" if d.measured else "design.loop"
         raise ConfigError(path, f"{path}: a {loop} loop needs its signal {' or '.join(LOOP_FEEDBACK[loop])} among "
                                 f"design.measured = [{', '.join(measured)}]")
+    robust = {k: getattr(d.robustness, k) if getattr(d.robustness, k) is not None else ROBUSTNESS_PARAMS[k].default
+              for k in ROBUSTNESS_PARAMS}
     return {"loop": loop, "measured": tuple(measured),
             "sample_time": d.sample_time if d.sample_time is not None else DESIGN_PARAMS["sample_time"].default,
-            "controllers": list(d.controllers or ["pid"]), "specs": specs}
+            "computation_delay": 1 if d.computation_delay is None else d.computation_delay,
+            "robustness": robust, "controllers": list(d.controllers or ["pid"]), "specs": specs}
 
 
 def _default_step(loop: str, c: dict[str, Any]) -> dict[str, Any]:

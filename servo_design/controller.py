@@ -148,3 +148,51 @@ def open_loop(sample_time: float, u_limit: float = 1.0) -> DiscreteController:
     return DiscreteController("open_loop", float(sample_time), ("r",), Ad=np.zeros((0, 0)), Bd=np.zeros((0, 1)),
                               Cd=np.zeros((1, 0)), Dd=np.ones((1, 1)), u_limit=float(u_limit),
                               info={"open_loop": True})
+
+
+def with_computation_delay(Ad, Bd, Cd, Dd, delay: int):
+    """A sampled controller whose output reaches the valve ``delay`` samples late, as one realisation.
+
+    A PLC or servo drive computes ``u_c[n] = Cd z[n] + Dd w[n]`` from the samples of step n
+    and writes it at the next tick: ``u[n] = u_c[n - delay]``. The delay becomes ``delay``
+    extra states appended after ``z`` (a shift register ``q``):
+
+        z[n+1]  = Ad z[n] + Bd w[n]
+        q1[n+1] = Cd z[n] + Dd w[n],   q(k+1)[n+1] = qk[n]
+        u[n]    = q_delay[n]
+
+    so the result has no direct feedthrough. Works on leading (grid) axes; ``delay = 0``
+    returns the matrices unchanged. Offsets added to ``u`` outside (``u_offset``, the
+    trimmed valve opening) are constants and are not delayed.
+
+    Parameters
+    ----------
+    Ad, Bd, Cd, Dd : ndarray
+        Shapes ``(..., nz, nz)``, ``(..., nz, nw)``, ``(..., 1, nz)``, ``(..., 1, nw)``.
+    delay : int
+        Computation delay [samples], >= 0.
+
+    Returns
+    -------
+    tuple of ndarray
+        ``(Ad, Bd, Cd, Dd)`` with ``nz + delay`` states.
+    """
+    d = int(delay)
+    if d != delay or d < 0:
+        raise ValueError(f"computation delay = {delay!r}: expected a whole number of samples >= 0")
+    if d == 0:
+        return Ad, Bd, Cd, Dd
+    Ad, Bd, Cd, Dd = (np.asarray(M, float) for M in (Ad, Bd, Cd, Dd))
+    lead, nz, nw = Ad.shape[:-2], Ad.shape[-1], Bd.shape[-1]
+    n = nz + d
+    A = np.zeros(lead + (n, n))
+    A[..., :nz, :nz] = Ad
+    A[..., nz, :nz] = Cd[..., 0, :]
+    for k in range(1, d):
+        A[..., nz + k, nz + k - 1] = 1.0
+    B = np.zeros(lead + (n, nw))
+    B[..., :nz, :] = Bd
+    B[..., nz, :] = Dd[..., 0, :]
+    C = np.zeros(lead + (1, n))
+    C[..., 0, n - 1] = 1.0
+    return A, B, C, np.zeros(lead + (1, nw))

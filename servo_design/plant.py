@@ -37,9 +37,10 @@ STATE_UNITS = ("m", "m/s", "Pa", "Pa", "-", "1/s")
 # folds them; the values themselves are always passed at run time).
 (P_S, P_T, K1, K2, K3, K4, LAP, EPS, DELTA, W_V, D_V, K_V, F_HS, W_HS, A_A, A_B, STROKE, V0_A, V0_B,
  K_LI, K_LEA, K_LEB, MASS, RHO_OIL, SIGMA, F_C, F_S, C_S, V_E, K_ES, C_ES, W_ES, V_MIN,
- BM_ID, BM1, BM2, BM3, BM4, BM5, P_VAP, W_CAV, VOL_K, K_ENV, C_ENV, X_ENV, N_THETA) = range(46)
+ BM_ID, BM1, BM2, BM3, BM4, BM5, P_VAP, W_CAV, VOL_K, K_ENV, C_ENV, X_ENV, BM_SCALE, N_THETA) = range(47)
 # VOL_K: 1 for a cylinder (chamber volumes change with x_p), 0 for a motor (they do not).
 # K_ENV, C_ENV, X_ENV: environment spring and damper on the rod (force servos).
+# BM_SCALE: factor on E'(p) of every bulk-modulus model (Fluid.bulk_modulus_scale; robustness corners).
 
 
 @jitable
@@ -58,7 +59,14 @@ def bulk_modulus_slope(p, th):
 
 @jitable
 def _model_modulus(p, th):
-    """Effective bulk modulus E'(p) [Pa] of the model selected in ``th`` (no cavitation)."""
+    """Effective bulk modulus E'(p) [Pa] of the model selected in ``th`` (no cavitation), times
+    ``th[BM_SCALE]``."""
+    return th[BM_SCALE] * _model_modulus_1(p, th)
+
+
+@jitable
+def _model_modulus_1(p, th):
+    """E'(p) [Pa] of the selected model at its own parameters."""
     m = th[BM_ID]
     if m == 1.0:
         return fl.bulk_modulus_lee(p, th[BM1], th[BM2], th[BM3], th[BM4], th[BM5])
@@ -73,7 +81,13 @@ def _model_modulus(p, th):
 
 @jitable
 def _model_slope(p, th):
-    """dE'/dp [-] of the model selected in ``th`` (no cavitation)."""
+    """dE'/dp [-] of the model selected in ``th`` (no cavitation), times ``th[BM_SCALE]``."""
+    return th[BM_SCALE] * _model_slope_1(p, th)
+
+
+@jitable
+def _model_slope_1(p, th):
+    """dE'/dp [-] of the selected model at its own parameters."""
     m = th[BM_ID]
     if m == 1.0:
         return fl.bulk_modulus_lee_d(p, th[BM1], th[BM2], th[BM3], th[BM4], th[BM5])
@@ -601,6 +615,7 @@ class HydraulicServoPlant:
             self.options.min_volume
         th[BM_ID:BM5 + 1] = self.fluid.bulk_modulus_args()
         th[[P_VAP, W_CAV]] = self.fluid.vapour_pressure, self.fluid.cavitation_width
+        th[BM_SCALE] = self.fluid.bulk_modulus_scale
         th[VOL_K] = 1.0
         e = self.environment
         th[[K_ENV, C_ENV, X_ENV]] = e.stiffness, e.damping, e.position

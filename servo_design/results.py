@@ -40,6 +40,9 @@ class DesignEntry:
     nonlinear: dict[str, Any] | None = None
     sampled: dict[str, float | None] | None = None
     crossings: list[dict[str, Any]] = field(default_factory=list)
+    sensitivity_peak: float | None = None
+    disk_margin: float | None = None
+    robustness: dict[str, Any] | None = None
 
     @property
     def failed_keys(self) -> list[str]:
@@ -318,7 +321,8 @@ def point_json(p: PointEntry) -> dict[str, Any]:
             "valve_coefficients": dict(p.valve_coefficients),
             "designs": {c: {"gains": d.gains, "gain_margin_db": d.gain_margin_db,
                             "phase_margin_deg": d.phase_margin_deg, "crossover_hz": d.crossover_hz,
-                            "crossings": d.crossings,
+                            "crossings": d.crossings, "sensitivity_peak": d.sensitivity_peak,
+                            "disk_margin": d.disk_margin, "robustness": d.robustness,
                             "bandwidth_hz": d.bandwidth_hz, "step": d.step, "sampled": d.sampled,
                             "nonlinear": d.nonlinear,
                             "meets_specs": d.meets_specs, "failed_specs": list(d.failed_specs)}

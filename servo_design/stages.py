@@ -82,6 +82,41 @@ def design_points(lin, specs, method):
     return _GridDesignPoints(design_grid(lin, specs, [method]), method, lin, specs)
 
 
+def robustness_check(designs, plant, positions, loads, load_axis, box, controllers) -> dict:
+    """Every design's sampled loop at the corners of the robustness box (analysis.robust).
+
+    Each corner plant is trimmed and linearized once at the grid's operating points; every
+    controller's fixed designs close their sampled loops on it. The failures of the worst
+    corners join each point's verdict (``failed``); returns per controller the
+    :class:`~servo_design.analysis.robust.RobustResult` (also kept as ``designs[c].robust``).
+    """
+    from .analysis import robust
+    from .design.schedule import sampled_margins_on
+    corners = robust.box_corners(box)
+    todo = [c for c in controllers if isinstance(designs.get(c), _GridDesignPoints)]
+    if not corners or not todo:
+        return {}
+    per = {c: [] for c in todo}
+    for corner in corners:
+        lin_k = trim_and_linearize(robust.perturbed_plant(plant, corner), positions, loads, load_axis)
+        for c in todo:
+            per[c].append(sampled_margins_on(designs[c].gd, lin_k, c))
+    out = {}
+    for c in todo:
+        res = robust.RobustResult(box=dict(box), corners=corners, margins=per[c], motor=plant.motor is not None)
+        d = designs[c]
+        for ij in list(d.mg.failed):          # a repeated check replaces the earlier one
+            d.mg.failed[ij] = [f for f in d.mg.failed[ij] if not f.startswith(robust.PREFIX)]
+            if not d.mg.failed[ij]:
+                del d.mg.failed[ij]
+        for ij, f in robust.robust_verdict(res, d.specs).items():
+            d.mg.failed.setdefault(ij, []).extend(f)
+        d.robust = res
+        d._cache.clear()              # point views made before carry the old verdict
+        out[c] = res
+    return out
+
+
 def schedule_design(grid_design, method, plant=None):
     if isinstance(grid_design, _PointwiseDesign):
         return grid_design.schedule()
@@ -183,6 +218,7 @@ class _GridDesignPoints:
     def __init__(self, gd, method, lin, specs):
         self.gd, self.method, self.lin, self.specs = gd, method, lin, specs
         self.mg = gd[method]
+        self.robust = None            # analysis.robust.RobustResult, set by robustness_check
         self._cache: dict = {}
 
     def point(self, ij, method=None):
@@ -228,13 +264,17 @@ class _PointDesign:
                              phase_margin_deg=float(m["pm"]), crossover_hz=float(m["wc"]) / (2 * np.pi),
                              phase_crossover_hz=float(m["wpc"]) / (2 * np.pi),
                              bandwidth_hz=float(m["bw"]) / (2 * np.pi), ms=float(m["ms"]),
-                             stable=bool(m["stable"]), step=None, crossings=crossing_dicts(mg.crossings, i, j))
+                             disk_margin=float(m["dmargin"]), stable=bool(m["stable"]), step=None,
+                             crossings=crossing_dicts(mg.crossings, i, j))
         md = {k: np.asarray(v)[i, j] for k, v in (mg.margins_discrete or {}).items()}
         self.sampled = None if not md else {
             "gain_margin_db": float(md["gm"]), "phase_margin_deg": float(md["pm"]),
             "crossover_hz": float(md["wc"]) / (2 * np.pi), "phase_crossover_hz": float(md["wpc"]) / (2 * np.pi),
-            "bandwidth_hz": float(md["bw"]) / (2 * np.pi), "stable": bool(md["stable"]),
+            "bandwidth_hz": float(md["bw"]) / (2 * np.pi), "sensitivity_peak": float(md["ms"]),
+            "disk_margin": float(md["dmargin"]), "stable": bool(md["stable"]),
+            "computation_delay": int(getattr(specs, "computation_delay", 0)),
             "crossings": crossing_dicts(mg.crossings_discrete, i, j)}
+        self.robustness = owner.robust.worst(i, j) if owner.robust is not None else None
         self.failed_specs = list(mg.failed.get((i, j), []))
         if self.analysis.stable:
             self.analysis.step = point_step_metrics(owner.lin, ij, self, getattr(specs, "controlled", "x_p"))
@@ -251,12 +291,23 @@ def design_entry(grid_design, ij, method) -> DesignEntry:
             "settling_time_s": num_or_none(getattr(st, "settling_time_s", None))}
     sm = getattr(d, "sampled", None)
     if sm is not None:
-        sm = {k: (bool(v) if k == "stable" else v if k == "crossings" else num_or_none(v)) for k, v in sm.items()}
+        sm = {k: (bool(v) if k == "stable" else v if k == "crossings" else int(v) if k == "computation_delay"
+                  else num_or_none(v)) for k, v in sm.items()}
     return DesignEntry(controller=method, gains={k: float(v) for k, v in d.gains.items()},
                        gain_margin_db=num_or_none(a.gain_margin_db), phase_margin_deg=num_or_none(a.phase_margin_deg),
-                       crossover_hz=num_or_none(a.crossover_hz), bandwidth_hz=num_or_none(a.bandwidth_hz), step=step,
+                       crossover_hz=num_or_none(a.crossover_hz), bandwidth_hz=num_or_none(a.bandwidth_hz),
+                       sensitivity_peak=num_or_none(getattr(a, "ms", None)),
+                       disk_margin=num_or_none(getattr(a, "disk_margin", None)),
+                       robustness=_robust_json(getattr(d, "robustness", None)), step=step,
                        meets_specs=bool(d.meets_specs), failed_specs=list(d.failed_specs), sampled=sm,
                        crossings=list(getattr(a, "crossings", None) or []))
+
+
+def _robust_json(w):
+    """The worst corners (RobustResult.worst) with non-finite figures as None."""
+    if w is None:
+        return None
+    return {k: (num_or_none(v) if isinstance(v, float) else v) for k, v in w.items()}
 
 
 class _PointwiseDesign:

@@ -32,8 +32,8 @@ from .points import point_label, select_detail_points
 from .progress import Progress, StageTimer
 from .results import CONTROLLER_LABELS, DetailPoint, RunResult, dedupe
 from .sim.scenarios import sensor_from_config
-from .stages import (check_between, controller_exports, design_points, gain_tables, point_entries, schedule_design,
-                     trim_and_linearize, grid_axes)
+from .stages import (check_between, controller_exports, design_points, gain_tables, point_entries, robustness_check,
+                     schedule_design, trim_and_linearize, grid_axes)
 from .verification import local_checks, short_list, trace_warnings, verify_all
 
 
@@ -131,6 +131,13 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
     controllers = [c for c in controllers if c in designs]
     if not controllers:
         raise RuntimeError("no controller design succeeded: " + "; ".join(warnings))
+
+    box = dict(getattr(config, "robustness", None) or {})
+    if any(v > 0 for v in box.values()):
+        prog.stage("Robustness corners", total=1)
+        with timer("robustness"):
+            robustness_check(designs, plant, positions, loads, load_axis, box, controllers)
+        prog.done()
 
     points = point_entries(plant, lin, designs, controllers, load_axis)
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import analysis as an
-from ..controller import DiscreteController, grid_weights
+from ..controller import DiscreteController, grid_weights, with_computation_delay
 from . import pid as _pid
 from . import statefeedback as _sf
 from .models import LinearPoint
@@ -278,7 +278,10 @@ class MethodGrid:
         if self.method not in ("pi", "pid", "lqi", "state_feedback") or not self.Ad.shape[-1]:
             return None
         aw = np.zeros(self.Ad.shape[-1])
-        aw[0 if self.method in ("pi", "pid") else -1] = min(1.0, sample_time * 10.0)
+        # on the integrator: the first state of a PID, the last of the design's own states
+        # (the computation-delay states follow them, :func:`with_computation_delay`)
+        own = self.Ad.shape[-1] - int(self.info.get("computation_delay", 0))
+        aw[0 if self.method in ("pi", "pid") else own - 1] = min(1.0, sample_time * 10.0)
         return aw
 
     def neighbour_gains(self, i, j) -> list[dict]:
@@ -582,6 +585,7 @@ def _check_candidate(g: _GridData, mats, mats_d, meas, specs, idx, step_horizon=
     ok = np.ones(k, bool)
     full = np.ones(k, bool)
     pm = np.full(k, np.inf)
+    mats_d = with_computation_delay(*mats_d, specs.computation_delay)      # the sampled law as it runs
     for mm in (_analyze_batch(sub, *(pick(M_) for M_ in mats), meas, ictl),
                _analyze_batch(sub, *(pick(M_) for M_ in mats_d), meas, ictl, dt=specs.sample_time)):
         gm = np.abs(mm["gm"]).reshape(k)
@@ -739,7 +743,8 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
     # tuned on the sampled loop (Tustin controller at the warped frequency, zero-order hold)
     # and checked on the continuous one too
     dt = specs.sample_time
-    hold = an.zoh_response(omega, dt)
+    # the hold and the computation delay (whole samples), as the sampled law runs
+    hold = an.zoh_response(omega, dt) * np.exp(-1j * omega * dt * specs.computation_delay)
     s_d = 1j * (2.0 / dt) * np.tan(np.minimum(omega, 0.999 * np.pi / dt) * dt / 2)
     P_c = np.einsum("i,pwi->pw", c[0], _modal_response(lam0, V0, VB0, 1j * omega))
     P = P_c * hold
@@ -752,7 +757,7 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
         wh = np.asarray(g.omega_h, float).reshape(N)
         w_hp = np.where(np.isfinite(wh), HP_RATIO * wh, HP_RATIO * np.max(np.abs(lam0), axis=-1))
         k_pl = (_pid.pressure_feedback_batch(As, Bs, c_pl, p_s, omega=omega, specs=PF_SPECS(specs), w_hp=w_hp,
-                                             delay=0.5 * dt)
+                                             delay=(0.5 + specs.computation_delay) * dt)
                 if pressure_feedback == "auto" else np.full(N, float(pressure_feedback)))
         P_pl = np.einsum("i,pwi->pw", c_pl[0], _modal_response(lam0, V0, VB0, 1j * omega))
     P_c0, P0 = P_c, P
@@ -937,8 +942,8 @@ def _pid_margin_shortfall(g: _GridData, mats, meas, specs, kind) -> np.ndarray:
     A, B, C, D = (shp(M_) for M_ in mats)
     need = np.zeros((n1, n2))
     for mm in (_analyze_batch(g, A, B, C, D, meas, 0),
-               _analyze_batch(g, *_pid.discretize(A, B, C, D, specs.sample_time, "tustin"), meas, 0,
-                              dt=specs.sample_time)):
+               _analyze_batch(g, *with_computation_delay(*_pid.discretize(A, B, C, D, specs.sample_time, "tustin"),
+                                                         specs.computation_delay), meas, 0, dt=specs.sample_time)):
         pm_short = specs.phase_margin + DESIGN_MARGIN_DEG - np.abs(mm["pm"])
         other = (np.abs(mm["gm"]) < specs.gain_margin) | (mm["ms"] > specs.sensitivity_peak)
         need = np.maximum(need, np.where(mm["stable"], np.maximum(pm_short, 0.0) + 2.0 * other,
@@ -1258,6 +1263,8 @@ def design_grid(grid, specs: DesignSpecs = DesignSpecs(), methods=("pid", "lqi",
             Ad, Bd, Cd, Dd = info.pop("discrete")           # designed in discrete time (A..D: its Tustin inverse)
         else:
             Ad, Bd, Cd, Dd = _pid.discretize(A, B, C, D, specs.sample_time, disc)
+        # the sampled law as it runs: the computation delay as states after the controller's own
+        Ad, Bd, Cd, Dd = with_computation_delay(Ad, Bd, Cd, Dd, specs.computation_delay)
         m, cr = _analyze_batch(g, A, B, C, D, meas, ctl, crossings=True)
         md, cr_d = _analyze_batch(g, Ad, Bd, Cd, Dd, meas, ctl, dt=specs.sample_time, crossings=True)
         failed = _failures(m, specs)
@@ -1271,7 +1278,8 @@ def design_grid(grid, specs: DesignSpecs = DesignSpecs(), methods=("pid", "lqi",
         out[method] = MethodGrid(method=method, inputs=("r",) + tuple(meas), gains=gains, A=A, B=B, C=C, D=D,
                                  Ad=Ad, Bd=Bd, Cd=Cd, Dd=Dd, u_offset=u_off, margins=m, margins_discrete=md,
                                  failed=failed, info=dict(info, discretization=disc if method in ("pid", "pi", "p")
-                                                          else "designed in discrete time"),
+                                                          else "designed in discrete time",
+                                                          computation_delay=int(specs.computation_delay)),
                                  w0=w0, Bd_one=b_one, crossings=cr, crossings_discrete=cr_d,
                                  gain_jumps=_sm.gain_jumps({k: v for k, v in gains.items()
                                                             if k not in TUNING_KNOBS}))
@@ -1460,6 +1468,20 @@ class BetweenReport:
         gm = m["gm"].ravel()
         return {"pm": float(pm[np.nanargmin(np.abs(pm))]), "gm": float(gm[np.nanargmin(np.abs(gm))]),
                 "ms": float(np.nanmax(m["ms"])), "unstable": int(np.sum(~m["stable"]))}
+
+
+def sampled_margins_on(grid_design: GridDesign, grid, method: str, crossings: bool = False):
+    """Batched margins of ``method``'s sampled designs, unchanged, on the plants of another grid of
+    the same shape (perturbed plants at the same operating points: the robustness corners,
+    :mod:`servo_design.analysis.robust`). Keys as :attr:`MethodGrid.margins_discrete`; with
+    ``crossings`` also the crossing lists (as :attr:`MethodGrid.crossings_discrete`)."""
+    mg = grid_design[method]
+    g = _for_loop(_grid_data(grid), grid_design.specs)
+    if g.A.shape[:2] != mg.Ad.shape[:2]:
+        raise ValueError(f"grid of shape {g.A.shape[:2]}: expected the design grid's {mg.Ad.shape[:2]}")
+    meas = tuple(mg.inputs[1:])
+    return _analyze_batch(g, mg.Ad, mg.Bd, mg.Cd, mg.Dd, meas, meas.index(grid_design.specs.controlled),
+                          dt=grid_design.specs.sample_time, crossings=crossings)
 
 
 def check_between_points(grid_design: GridDesign, refined_grid, method: str, controller=None) -> BetweenReport:

@@ -9,6 +9,8 @@ import numpy as np
 from ..analysis import LoopAnalysis
 
 LOOPS = {"position": "x_p", "velocity": "v_p", "force": "F_L", "pressure": "p_L"}
+#: Largest computation delay [samples] (a longer one is a slower sample time, not a delay).
+MAX_DELAY = 10
 MEASURABLE = ("x_p", "v_p", "p_A", "p_B", "p_L", "x_v", "v_v", "F_L")
 
 
@@ -43,6 +45,10 @@ class DesignSpecs:
         |u_v| limit [-].
     sample_time : float
         Controller sample time [s].
+    computation_delay : int
+        Samples between the measurement and the valve command it produces (1: the command
+        computed from step n is written at step n + 1, as on a PLC or servo drive). The
+        sampled controllers carry it as states (:func:`servo_design.controller.with_computation_delay`).
     """
 
     loop: str = "position"
@@ -56,6 +62,7 @@ class DesignSpecs:
     sensitivity_peak: float = 2.0
     valve_command_limit: float = 1.0
     sample_time: float = 1e-3
+    computation_delay: int = 1
 
     def __post_init__(self):
         if self.loop not in LOOPS:
@@ -76,6 +83,10 @@ class DesignSpecs:
             v = getattr(self, name)
             if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"DesignSpecs.{name} = {v!r}: expected a positive number or None")
+        d = self.computation_delay
+        if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or not 0 <= d <= MAX_DELAY:
+            raise ValueError(f"DesignSpecs.computation_delay = {d!r}: expected a whole number of samples in "
+                             f"0 ... {MAX_DELAY}")
         if self.sample_time is None:
             raise ValueError("DesignSpecs.sample_time = None: expected a positive sample time [s]")
 
