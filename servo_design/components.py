@@ -112,9 +112,9 @@ class Fluid(Component):
     vapour_pressure: float = param("Absolute vapour/cavitation pressure", "Pa", 2000.0, 0.0, 1e5, display="bar")
     cavitation_width: float = param("Pressure band above the vapour pressure where the bulk modulus collapses",
                                     "Pa", 5e4, 1.0, 1e6, display="bar")
-    bulk_modulus_scale: float = param("Factor on the effective bulk modulus E'(p) of every model (the "
-                                      "robustness corners of design.robustness; not a config key)", "", 1.0,
-                                      0.0, 10.0, low_open=True)
+    #: Factor on E'(p) of every bulk-modulus model: the robustness corners of design.robustness
+    #: (servo_design.analysis.robust) set it; not a config key, so not a declared parameter.
+    bulk_modulus_scale: float = 1.0
 
     def bulk_modulus_args(self) -> tuple[int, float, float, float, float, float]:
         """Model id and its four coefficients, as the plant kernel expects them."""

@@ -116,10 +116,14 @@ def loop_crossings(omega, L, Lfun: Callable) -> list[list[Crossing]]:
     out: list[list[Crossing]] = [[] for _ in range(N)]
     above = np.abs(L) > 1.0
     p, i = _segments(above[:, :-1] != above[:, 1:])
+    lo, hi = w[p, i], w[p, i + 1]
+    pk, (wl, wm, wr) = _hidden_peaks(w, L, Lfun)
+    if pk.size:       # a resonance peak just above 0 dB between grid points: two crossings around it
+        p, lo, hi = np.concatenate([p, pk, pk]), np.concatenate([lo, wl, wm]), np.concatenate([hi, wm, wr])
     if p.size:
-        wc = _bisect(lambda q, x: np.log(np.abs(Lfun(q, x))), p, w[p, i], w[p, i + 1])
+        wc = _bisect(lambda q, x: np.log(np.abs(Lfun(q, x))), p, lo, hi)
         pm = phase_margin_deg(Lfun(p, wc))
-        for k in range(p.size):
+        for k in np.lexsort((wc, p)):
             out[p[k]].append(Crossing("gain", float(wc[k] / (2 * np.pi)), float(pm[k])))
     im = np.sign(L.imag)
     p, i = _segments((im[:, :-1] != im[:, 1:]) & ((L.real[:, :-1] < 0) | (L.real[:, 1:] < 0)))
@@ -130,6 +134,45 @@ def loop_crossings(omega, L, Lfun: Callable) -> list[list[Crossing]]:
         for k in np.nonzero(Lp.real < 0)[0]:
             out[p[k]].append(Crossing("phase", float(wp[k] / (2 * np.pi)), float(gm[k])))
     return out
+
+
+#: A grid maximum of |L| this close below 1 (in dB) is refined: a lightly damped peak can rise above
+#: 0 dB between two grid points and hide two gain crossovers.
+PEAK_WINDOW_DB = 3.0
+
+
+def _hidden_peaks(w, L, Lfun: Callable):
+    """Grid maxima of |L| below 1 (within PEAK_WINDOW_DB) whose refined peak exceeds 1.
+
+    Returns the loop index of each and ``(w_left, w_peak, w_right)``: brackets of the two
+    crossings. The peak is refined by golden-section search on log w between the grid
+    neighbours of the maximum (the response is unimodal there for a peak the grid resolves
+    to within a few points).
+    """
+    a = np.abs(L)
+    mid = (a[:, 1:-1] >= a[:, :-2]) & (a[:, 1:-1] >= a[:, 2:]) & (a[:, 1:-1] < 1.0) \
+        & (a[:, 1:-1] > 10 ** (-PEAK_WINDOW_DB / 20))
+    p, i = np.nonzero(mid)
+    empty = np.zeros(0, int), (np.zeros(0),) * 3
+    if not p.size:
+        return empty
+    i = i + 1
+    x0, x1 = np.log(w[p, i - 1]), np.log(w[p, i + 1])
+    g = (np.sqrt(5.0) - 1.0) / 2.0
+    c, d = x1 - g * (x1 - x0), x0 + g * (x1 - x0)
+    fc, fd = np.abs(Lfun(p, np.exp(c))), np.abs(Lfun(p, np.exp(d)))
+    for _ in range(REFINE_STEPS):
+        left = fc > fd
+        x1, x0 = np.where(left, d, x1), np.where(left, x0, c)
+        c_new, d_new = x1 - g * (x1 - x0), x0 + g * (x1 - x0)
+        f_new = np.abs(Lfun(p, np.exp(np.where(left, c_new, d_new))))
+        fd, fc = np.where(left, fc, f_new), np.where(left, f_new, fd)
+        c, d = c_new, d_new
+    xm = 0.5 * (x0 + x1)
+    up = np.abs(Lfun(p, np.exp(xm))) > 1.0
+    if not np.any(up):
+        return empty
+    return p[up], (w[p, i - 1][up], np.exp(xm)[up], w[p, i + 1][up])
 
 
 def select(crossings: list[Crossing]) -> dict[str, float]:

@@ -29,7 +29,9 @@ from servo_design.linearization import linearize_grid
 from servo_design.plant import HydraulicServoPlant
 
 MEAS = ("x_p", "p_A", "p_B")
-SPECS = DesignSpecs(measured=MEAS)
+#: Without the computation delay: the designs these comparisons were set up on (the delay's own
+#: effect on the sampled margins is tested in tests/test_robust_delay.py).
+SPECS = DesignSpecs(measured=MEAS, computation_delay=0)
 #: Agreement demanded: crossing frequency (relative), phase margin [deg], gain margin [dB].
 TOL_F, TOL_PM, TOL_GM = 1e-3, 0.05, 0.02
 DEVIATIONS: dict[str, float] = {"f_rel": 0.0, "pm_deg": 0.0, "gm_db": 0.0}
@@ -144,7 +146,8 @@ def test_industrial_pid_point0_three_crossings():
     from servo_design.config import load_config
     cfg = load_config(Path(__file__).resolve().parents[1] / "configs" / "industrial-63-36.yaml")
     plant = cfg.build_plant()
-    specs = cfg.design_specs()
+    import dataclasses
+    specs = dataclasses.replace(cfg.design_specs(), computation_delay=0)     # the case as reported, no delay
     pos = np.asarray(cfg.grid_positions, float)[:1]
     loads = np.asarray(cfg.grid_load_pressures, float)[:1]
     grid = linearize_grid(plant, pos, load_pressures=loads)
