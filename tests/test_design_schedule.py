@@ -55,7 +55,13 @@ def test_schedule_equals_local_design_at_grid_points(grid, gd):
                                                                  b=mg.gains["b"][i, j], c=mg.gains["c"][i, j]),
                                             dt, "tustin")
                     k = ref[0].shape[0]
-                    assert np.allclose(Bd[:k, :2], ref[1]) and np.allclose(Dd[:, :2], ref[3])
+                    # with a computation delay of d samples the command enters the first delay state
+                    # (the d states after the controller's own) and D is zero
+                    d = mg.info.get("computation_delay", 0)
+                    n = Bd.shape[0]
+                    D_run = Bd[n - d:n - d + 1, :2] if d else Dd[:, :2]
+                    assert np.allclose(Bd[:k, :2], ref[1]) and np.allclose(D_run, ref[3])
+                    assert d == 0 or not np.any(Dd)
 
 
 def test_grid_designs_agree_with_single_designs(grid, gd):
