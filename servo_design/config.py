@@ -840,11 +840,18 @@ def _build_schema():
     _SCHEMA["design.loop"] = ("Controlled quantity: " + ", ".join(LOOPS), False)
     _SCHEMA["design.measured"] = ("Measured outputs fed back: " + ", ".join(MEASURED) + " (default [x_p])", False)
     _SCHEMA["design.controllers"] = ("Controllers to design at every grid point: " + ", ".join(CONTROLLERS)
-                                     + " (default [pid])", False)
+                                     + " (default [pid]); or given ones: {name, type: pid, gains, "
+                                     "pressure_feedback, schedule} or {name, type: state_space, file, "
+                                     "controller} (docs/api.md, given controllers)", False)
+    _SCHEMA["design.valve_command"] = ("Engineering unit of the valve command for given PID gains: {unit, "
+                                       "range: [full retract, full extend]} (default u_v [-], range -1 ... 1)",
+                                       False)
+    from .config_given import _valve_command, controller_entry
     design = _section("design", "DesignConfig", DESIGN_PARAMS, {
         "loop": _v(_choice(LOOPS, "a loop")),
         "measured": _v(_list_of(_measured, "outputs")),
-        "controllers": _v(_list_of(_choice(CONTROLLERS, "a controller"), "controllers")),
+        "controllers": _v(_list_of(controller_entry, "controllers")),
+        "valve_command": _v(_valve_command),
         "specs": _sub(specs)})
     sensor = _section("verification.sensor", "SensorConfig", SENSOR_PARAMS, {"seed": _v(_seed)})
     _SCHEMA["verification.sensor.seed"] = ("Seed of the noise generator (same seed, same results)", False)
@@ -1022,6 +1029,12 @@ class RunConfig:
     def identification(self) -> dict[str, Any]:
         """``identification`` in SI (docs/identification.md): parameters, noise, weights, intervals, segments."""
         return self._extra["identification"]
+
+    @property
+    def given_controllers(self) -> dict[str, Any]:
+        """Name -> :class:`~servo_design.design.given.GivenPID` or ``GivenStateSpace`` of the given
+        entries of ``design.controllers`` (the others are designed)."""
+        return self._extra.get("given_controllers") or {}
 
     @property
     def has_sweep(self) -> bool:
@@ -1302,7 +1315,7 @@ def _design(m) -> dict[str, Any]:
                                 f"design.measured = [{', '.join(measured)}]")
     return {"loop": loop, "measured": tuple(measured),
             "sample_time": d.sample_time if d.sample_time is not None else DESIGN_PARAMS["sample_time"].default,
-            "controllers": list(d.controllers or ["pid"]), "specs": specs}
+            "controllers": list(d.controllers or ["pid"]), "specs": specs, "valve_command": d.valve_command}
 
 
 def _default_step(loop: str, c: dict[str, Any]) -> dict[str, Any]:
@@ -1620,6 +1633,12 @@ def parse_config(data: Any, *, source: str = "config", sha256: str = "") -> RunC
     warnings: list[str] = []
     _check_grid(components, grid)
     design = _design(m)
+    from .config_given import resolve_given
+    design["controllers"], given, shas = resolve_given(design["controllers"], design,
+                                                       components["motor"] is not None, source)
+    extra["given_controllers"] = given
+    if shas:   # the files a config names are part of it (sweep --resume, the report's provenance)
+        sha256 = hashlib.sha256(" ".join([sha256] + shas).encode()).hexdigest()
     scen = m.verification.scenarios or [_default_step(design["loop"], components)]
     for i, s in enumerate(scen):
         _check_scenario_loop(i, s, design["loop"], components["motor"] is not None)

@@ -73,8 +73,15 @@ def trim_and_linearize(plant, positions, loads, load_axis):
     return linearize_grid(plant, positions, outputs=("x_p",), **kw)
 
 
-def design_points(lin, specs, method):
-    """Designs of ``method`` at every grid point, as an object with ``point(ij, method)``."""
+def design_points(lin, specs, method, given=None):
+    """Designs of ``method`` at every grid point, as an object with ``point(ij, method)``.
+
+    ``given`` (:mod:`servo_design.design.given`): the user's controller named ``method``,
+    analysed and checked on the grid like a designed one instead of being designed.
+    """
+    if given is not None:
+        from .design.given import given_grid
+        return _GridDesignPoints(given_grid(lin, specs, given), method, lin, specs)
     try:
         from .design.schedule import design_grid
     except ImportError:
@@ -100,7 +107,8 @@ def scheduled_controller(config, method: str, plant=None):
     plant = plant if plant is not None else config.build_plant()
     positions, load_axis, loads = grid_axes(config)
     lin = trim_and_linearize(plant, positions, loads, load_axis)
-    return schedule_design(design_points(lin, config.design_specs(), method), method, plant)
+    given = getattr(config, "given_controllers", {}).get(method)
+    return schedule_design(design_points(lin, config.design_specs(), method, given), method, plant)
 
 
 #: Time constant of the p_L scheduling filter, in units of 1/omega_c (the slowest crossover over

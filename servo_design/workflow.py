@@ -124,7 +124,7 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
     with timer("design"):
         for c in controllers:
             try:
-                designs[c] = design_points(lin, specs_obj, c)
+                designs[c] = design_points(lin, specs_obj, c, getattr(config, "given_controllers", {}).get(c))
             except Exception as exc:  # one failed method must not kill the run: report it
                 warnings.append(f"design {c}: failed everywhere ({type(exc).__name__}: {exc})")
             prog.advance()

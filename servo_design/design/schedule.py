@@ -275,6 +275,8 @@ class MethodGrid:
 
     def anti_windup(self, sample_time) -> np.ndarray | None:
         """Back-calculation gains on the integrator state (None without one)."""
+        if self.info.get("anti_windup") is not None:       # a given law's own (design.given)
+            return np.asarray(self.info["anti_windup"], float)
         if self.method not in ("pi", "pid", "lqi", "state_feedback") or not self.Ad.shape[-1]:
             return None
         aw = np.zeros(self.Ad.shape[-1])
@@ -722,6 +724,37 @@ def _pressure_signals(measured):
     return ()
 
 
+def hp_corner(omega_h, lam) -> np.ndarray:
+    """Default corner [rad/s] of the pressure-feedback high-pass per point (N,): HP_RATIO omega_h,
+    or HP_RATIO times the fastest plant pole ``lam`` (N, n) where omega_h is not defined."""
+    wh = np.asarray(omega_h, float).reshape(-1)
+    return np.where(np.isfinite(wh), HP_RATIO * wh, HP_RATIO * np.max(np.abs(lam), axis=-1))
+
+
+def pressure_row(psig, alpha) -> np.ndarray:
+    """Weights giving p_L from the pressure inputs ``psig``: p_L itself, or p_A - alpha p_B."""
+    return np.array([1.0]) if tuple(psig) == ("p_L",) else np.array([1.0, -alpha])
+
+
+def pressure_feedback_mats(A, B, C, D, k, w_hp, row):
+    """PID matrices (N, ...) with the dynamic pressure feedback ``u -= k s/(s + w_hp) p_L`` appended.
+
+    The high-pass state z' = w_hp (p_L - z) and u -= k (p_L - z), with p_L = ``row`` times the
+    pressure inputs (appended after the PID's inputs); ``k``, ``w_hp`` (N,) [1/Pa], [rad/s].
+    """
+    N, nz0 = A.shape[0], A.shape[-1]
+    k, w_hp = np.broadcast_to(np.asarray(k, float), (N,)), np.broadcast_to(np.asarray(w_hp, float), (N,))
+    A2 = np.zeros((N, nz0 + 1, nz0 + 1))
+    A2[:, :nz0, :nz0] = A
+    A2[:, nz0, nz0] = -w_hp
+    B2 = np.zeros((N, nz0 + 1, B.shape[-1] + row.size))
+    B2[:, :nz0, :B.shape[-1]] = B
+    B2[:, nz0, B.shape[-1]:] = w_hp[:, None] * row[None, :]
+    C2 = np.concatenate([C, k[:, None, None]], axis=-1)
+    D2 = np.concatenate([D, -k[:, None, None] * row[None, None, :]], axis=-1)
+    return A2, B2, C2, D2
+
+
 def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto", setpoint_weight="auto",
               derivative_weight=0.0, neighbours=None):
     n1, n2, n, _ = g.A.shape
@@ -750,8 +783,7 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
         # dynamic pressure feedback u -= k s/(s + w_hp) p_L, corner at HP_RATIO omega_h
         c_pl = _meas_rows(g, ("p_L",)) @ T
         p_s = g.scales[g.states.index("p_A")]
-        wh = np.asarray(g.omega_h, float).reshape(N)
-        w_hp = np.where(np.isfinite(wh), HP_RATIO * wh, HP_RATIO * np.max(np.abs(lam0), axis=-1))
+        w_hp = hp_corner(g.omega_h, lam0)
         k_pl = (_pid.pressure_feedback_batch(As, Bs, c_pl, p_s, omega=omega, specs=PF_SPECS(specs), w_hp=w_hp,
                                              delay=0.5 * dt)
                 if pressure_feedback == "auto" else np.full(N, float(pressure_feedback)))
@@ -781,18 +813,7 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
                          nz_kind) for q in range(N)]
         A, B, C, D = (np.array([M[k] for M in mats]) for k in range(4))        # (N, ...)
         if psig:
-            # high-pass state z' = w (p_L - z); u -= k (p_L - z); p_L = p_A - alpha p_B (or measured)
-            row = np.array([1.0]) if psig == ("p_L",) else np.array([1.0, -g.alpha])
-            nz0 = A.shape[-1]
-            A2 = np.zeros((N, nz0 + 1, nz0 + 1))
-            A2[:, :nz0, :nz0] = A
-            A2[:, nz0, nz0] = -w_hp
-            B2 = np.zeros((N, nz0 + 1, B.shape[-1] + row.size))
-            B2[:, :nz0, :B.shape[-1]] = B
-            B2[:, nz0, B.shape[-1]:] = w_hp[:, None] * row[None, :]
-            C2 = np.concatenate([C, k_cur[:, None, None]], axis=-1)
-            D = np.concatenate([D, -k_cur[:, None, None] * row[None, None, :]], axis=-1)
-            A, B, C = A2, B2, C2
+            A, B, C, D = pressure_feedback_mats(A, B, C, D, k_cur, w_hp, pressure_row(psig, g.alpha))
         return gains, (A, B, C, D)
 
     def tune(beta, target, idx):
@@ -1254,30 +1275,42 @@ def design_grid(grid, specs: DesignSpecs = DesignSpecs(), methods=("pid", "lqi",
             rw = _reference_weight(g, specs, method, reference_weight)
             meas, gains, (A, B, C, D), u0, info = _sf_grid(g, specs, method, disc, Q, R, rw,
                                                            _neighbours_of(neighbours, method))
-        ctl = meas.index(specs.controlled)
-        if info.get("discrete") is not None:
-            Ad, Bd, Cd, Dd = info.pop("discrete")           # designed in discrete time (A..D: its Tustin inverse)
-        else:
-            Ad, Bd, Cd, Dd = _pid.discretize(A, B, C, D, specs.sample_time, disc)
-        m, cr = _analyze_batch(g, A, B, C, D, meas, ctl, crossings=True)
-        md, cr_d = _analyze_batch(g, Ad, Bd, Cd, Dd, meas, ctl, dt=specs.sample_time, crossings=True)
-        failed = _failures(m, specs)
-        for ij, f in _failures(md, specs, label=f"sampled at {specs.sample_time:g} s").items():
-            failed.setdefault(ij, []).extend(f)
-        # deviation form: inputs w enter as w - w0 (w0: the trim), so z0 = 0 is the trim at every point
-        # (the reference's trim is that of the controlled signal)
-        w0 = np.concatenate([_trims(g, (specs.controlled,)), _trims(g, meas)], axis=-1)
-        u_off = u0 - np.einsum("abj,abj->ab", Dd[..., 0, :], w0)
-        b_one = -np.einsum("abkj,abj->abk", Bd, w0)
-        out[method] = MethodGrid(method=method, inputs=("r",) + tuple(meas), gains=gains, A=A, B=B, C=C, D=D,
-                                 Ad=Ad, Bd=Bd, Cd=Cd, Dd=Dd, u_offset=u_off, margins=m, margins_discrete=md,
-                                 failed=failed, info=dict(info, discretization=disc if method in ("pid", "pi", "p")
-                                                          else "designed in discrete time"),
-                                 w0=w0, Bd_one=b_one, crossings=cr, crossings_discrete=cr_d,
-                                 gain_jumps=_sm.gain_jumps({k: v for k, v in gains.items()
-                                                            if k not in TUNING_KNOBS}))
+        discrete = info.pop("discrete", None)
+        out[method] = method_grid(g, specs, method, meas, gains, (A, B, C, D), u0,
+                                  dict(info, discretization=disc if method in ("pid", "pi", "p")
+                                       else "designed in discrete time"), disc, discrete)
     return GridDesign(specs=specs, coords=tuple(np.asarray(c, float) for c in g.coords),
                       axis_names=g.axis_names, methods=out, grid=grid)
+
+
+def method_grid(g: _GridData, specs, method, meas, gains, mats, u0, info, disc, discrete=None) -> MethodGrid:
+    """A :class:`MethodGrid` from continuous controllers ``mats`` (A, B, C, D over the grid, inputs
+    ``["r", *meas]``): sampled (``disc``, or the given ``discrete`` matrices of a design made in
+    discrete time), analysed continuous and sampled, and checked against the specs.
+
+    The one path from a controller's matrices to its verdict, shared by the tuned designs and
+    the user-given ones (:mod:`servo_design.design.given`).
+    """
+    A, B, C, D = mats
+    ctl = meas.index(specs.controlled)
+    if discrete is not None:
+        Ad, Bd, Cd, Dd = discrete           # designed in discrete time (A..D: its Tustin inverse)
+    else:
+        Ad, Bd, Cd, Dd = _pid.discretize(A, B, C, D, specs.sample_time, disc)
+    m, cr = _analyze_batch(g, A, B, C, D, meas, ctl, crossings=True)
+    md, cr_d = _analyze_batch(g, Ad, Bd, Cd, Dd, meas, ctl, dt=specs.sample_time, crossings=True)
+    failed = _failures(m, specs)
+    for ij, f in _failures(md, specs, label=f"sampled at {specs.sample_time:g} s").items():
+        failed.setdefault(ij, []).extend(f)
+    # deviation form: inputs w enter as w - w0 (w0: the trim), so z0 = 0 is the trim at every point
+    # (the reference's trim is that of the controlled signal)
+    w0 = np.concatenate([_trims(g, (specs.controlled,)), _trims(g, meas)], axis=-1)
+    u_off = u0 - np.einsum("abj,abj->ab", Dd[..., 0, :], w0)
+    b_one = -np.einsum("abkj,abj->abk", Bd, w0)
+    return MethodGrid(method=method, inputs=("r",) + tuple(meas), gains=gains, A=A, B=B, C=C, D=D,
+                      Ad=Ad, Bd=Bd, Cd=Cd, Dd=Dd, u_offset=u_off, margins=m, margins_discrete=md,
+                      failed=failed, info=info, w0=w0, Bd_one=b_one, crossings=cr, crossings_discrete=cr_d,
+                      gain_jumps=_sm.gain_jumps({k: v for k, v in gains.items() if k not in TUNING_KNOBS}))
 
 
 #: Entries of ``MethodGrid.gains`` that are tuning knobs, not gains: no jump is reported for them.
