@@ -8,6 +8,7 @@ The public API is the pipeline, one name per stage (docs/api.md)::
     lin = linearize(plant, op, outputs=("x_p", "p_A", "p_B"))   # LinearModel; lin.ss(scaled=True)
     grid = linearize_grid(plant, positions, load_pressures=...)  # LinearGrid; grid.ss(i, j, scaled=True)
     gd = design_grid(grid, cfg.design_specs(), ["pid"])          # or design_pid / design_lqi per point
+    gd = given_grid(grid, cfg.design_specs(), GivenPID("site", {"Kp": 40.0}))   # or a controller of your own
     ctrl = schedule(gd, "pid")                   # DiscreteController (the sampled, scheduled law)
     sim = simulate(plant, ctrl, make_scenario("step", size=5e-3, x0=0.25))
     result = compute(cfg)                        # the whole run as `servo-design run` does it, no files
@@ -32,6 +33,7 @@ _EXPORTS = {
     "DesignSpecs": ".design", "Design": ".design", "design_pid": ".design", "design_lqi": ".design",
     "design_lqr": ".design", "design_state_feedback": ".design", "design_grid": ".design", "design_point": ".design",
     "GridDesign": ".design", "schedule": ".design", "check_between_points": ".design",
+    "GivenPID": ".design.given", "GivenStateSpace": ".design.given", "given_grid": ".design.given",
     "DiscreteController": ".controller", "open_loop": ".controller",
     "read_signals": ".datafiles", "write_signals": ".datafiles",
     "simulate": ".sim.closed_loop", "Sensor": ".sim.closed_loop", "SimulationResult": ".sim.result",

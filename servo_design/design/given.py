@@ -127,8 +127,11 @@ def _pid_method(g, specs, given: GivenPID):
         if p["Kd"] != 0.0 and not p["Tf"] > 0.0:
             raise ValueError(f"{given.name}: Tf = {p['Tf']!r} at grid point {np.unravel_index(q, (n1, n2))}: "
                              f"expected a derivative filter time constant > 0 s with Kd = {p['Kd']:g}")
-    kind = "pid" if np.any(gains["Kd"] != 0) else "pi" if np.any(gains["Ki"] != 0) else "p"
-    nz = {"p": 0, "pi": 1, "pid": 2}[kind]
+    # realised as the designed PID is (integrator, then derivative filter or an inert padding
+    # state), so a table of designed gains is the designed controller; a plain P loop (Ki = Kd = 0
+    # everywhere) has no states (no integrator pole at 0 that nothing drives)
+    kind = "pid" if np.any(gains["Kd"] != 0) or np.any(gains["Ki"] != 0) else "p"
+    nz = {"p": 0, "pid": 2}[kind]
     mats = [_pad_pid(_pid.pid_matrices(*(gains[k][q] for k in ("Kp", "Ki", "Kd", "Tf")), kind,
                                            b=gains["b"][q], c=gains["c"][q]), nz) for q in range(N)]
     A, B, C, D = (np.array([M[k] for M in mats]) for k in range(4))
