@@ -631,10 +631,25 @@ def load_sweep(path: str | Path) -> tuple[Any, dict, SweepSpec, str]:
     section = data.pop("sweep")
     sha = hashlib.sha256(raw).hexdigest()
     nominal = parse_config(copy.deepcopy(data), source=str(p), sha256=sha)
+    pin_given_files(data, p)
     spec = parse_sweep(section, data)
     for v in make_variants(spec, data)[:1] if spec.kind == "study" else []:
         parse_config(v.raw, source=f"{p} (first variant)")
     return nominal, data, spec, sha
+
+
+def pin_given_files(data: dict, path: Path) -> None:
+    """The state_space files of ``design.controllers`` as absolute paths pinned by their SHA-256.
+
+    Variants are parsed away from the config's folder, and a task's cache key is its raw
+    config: with the file's hash in it, ``--resume`` recomputes the tasks when the file changes.
+    """
+    from .config_given import file_path
+    for e in (data.get("design") or {}).get("controllers") or []:
+        if isinstance(e, dict) and e.get("type") == "state_space" and isinstance(e.get("file"), str):
+            f = file_path(e["file"], str(path))
+            e["file"] = str(f.resolve())
+            e.setdefault("sha256", hashlib.sha256(f.read_bytes()).hexdigest())   # read by parse_config above
 
 
 def task_store(out_dir: Path) -> Path:
