@@ -87,8 +87,8 @@ CASES = [
     ("typo-choice", {"cylinder.type": "differental"}, "cylinder.type",
      "cylinder.type: 'differental' is not one of: differential, symmetric (did you mean 'differential'?)"),
     ("typo-controller", {"design.controllers": ["pid", "lqq"]}, "design.controllers[1]",
-     "design.controllers[1]: 'lqq' is not a controller: pid, pi, p, lqi, lqr, state_feedback "
-     "(did you mean 'lqr'?)"),
+     "design.controllers[1]: 'lqq' is not a controller: pid, pi, p, lqi, lqr, state_feedback, or a mapping "
+     "{name, type: pid|state_space, ...} (did you mean 'lqr'?)"),
     ("typo-oil", {"fluid.oil": "ISO VG 47"}, "fluid.oil",
      "fluid.oil: 'ISO VG 47' is not a named oil: ISO VG 32, ISO VG 46, ISO VG 68 (did you mean 'ISO VG 46'?)"),
     ("typo-bulk-model", {"fluid.bulk_modulus": {"model": "le"}}, "fluid.bulk_modulus.model",
