@@ -316,7 +316,9 @@ def _state_space(e: dict, where: str, design: dict, source: str):
         raise ConfigError(path, f"{path}: {pre}dt = {dt:g} s in {e['file']}, expected design.sample_time = "
                                 f"{design['sample_time']:g} s (the law is sampled)")
     aw = get("anti_windup")
-    return GivenStateSpace(name=e["name"], inputs=inputs, dt=dt, Ad=mats[0], Bd=mats[1], Cd=mats[2], Dd=mats[3],
+    inside = get("computation_delay")
+    return GivenStateSpace(delay_inside=0 if inside is None else int(np.asarray(inside).reshape(-1)[0]),
+                           name=e["name"], inputs=inputs, dt=dt, Ad=mats[0], Bd=mats[1], Cd=mats[2], Dd=mats[3],
                            A=None if cont is None else cont[0], B=None if cont is None else cont[1],
                            C=None if cont is None else cont[2], D=None if cont is None else cont[3],
                            anti_windup=None if aw is None else np.asarray(aw, float).reshape(-1),

@@ -170,7 +170,7 @@ def test_state_space_round_trip(designed, tmp_path, fmt):
     np.testing.assert_array_equal(plc.anti_windup(1e-3), arrays["pid_anti_windup"])
     # the file's bytes are part of config_sha256 (sweep --resume sees a change)
     sha = cfg.config_sha256
-    arrays["pid_D"] = arrays["pid_D"] * 1.01
+    arrays["pid_C"] = arrays["pid_C"] * 1.01       # (D is 0: the delay states carry the direct term)
     np.savez_compressed(f, **arrays) if fmt == "npz" else savemat(f, arrays)
     assert load_config(tmp_path / "axis.yaml").config_sha256 != sha
 

@@ -73,7 +73,9 @@ class GivenStateSpace:
     Arrays are one law (``Ad`` (nk, nk), ...) for every grid point, or one per point with leading
     axes (n1, n2) of the grid. ``A .. D``: the continuous law it came from (None: the Tustin
     inverse of the sampled one is analysed as the continuous loop). ``anti_windup`` (nk,): its
-    back-calculation gains (None: none).
+    back-calculation gains (None: none). ``delay_inside``: samples of computation delay the law
+    already holds (an export's ``c_computation_delay``); ``design.computation_delay`` adds only
+    what is missing.
     """
 
     name: str
@@ -89,6 +91,7 @@ class GivenStateSpace:
     D: np.ndarray | None = None
     anti_windup: np.ndarray | None = None
     source: str = ""
+    delay_inside: int = 0
 
 
 def given_grid(grid, specs: DesignSpecs, given) -> "GridDesign":
@@ -169,7 +172,8 @@ def _ss_method(g, specs, given: GivenStateSpace):
         A, B, C, D = (full(M_, 2) for M_ in (given.A, given.B, given.C, given.D))
     else:
         A, B, C, D = tustin_inverse(Ad, Bd, Cd, Dd, given.dt)
-    info = {"given": given.name, "discretization": "given (sampled)", "source": given.source}
+    info = {"given": given.name, "discretization": "given (sampled)", "source": given.source,
+            "delay_inside": int(given.delay_inside)}
     if given.anti_windup is not None:
         info["anti_windup"] = np.asarray(given.anti_windup, float)
     return method_grid(g, specs, "state_space", meas, {}, (A, B, C, D), g.u0.copy(), info, "tustin",

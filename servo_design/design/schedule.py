@@ -1319,7 +1319,9 @@ def method_grid(g: _GridData, specs, method, meas, gains, mats, u0, info, disc, 
     else:
         Ad, Bd, Cd, Dd = _pid.discretize(A, B, C, D, specs.sample_time, disc)
     # the sampled law as it runs: the computation delay as states after the controller's own
-    Ad, Bd, Cd, Dd = with_computation_delay(Ad, Bd, Cd, Dd, specs.computation_delay)
+    # (a given law that already holds some of it, as an export does, gets only what is missing)
+    inside = int(info.get("delay_inside", 0))
+    Ad, Bd, Cd, Dd = with_computation_delay(Ad, Bd, Cd, Dd, max(0, int(specs.computation_delay) - inside))
     m, cr = _analyze_batch(g, A, B, C, D, meas, ctl, crossings=True)
     md, cr_d = _analyze_batch(g, Ad, Bd, Cd, Dd, meas, ctl, dt=specs.sample_time, crossings=True)
     failed = _failures(m, specs)
@@ -1332,7 +1334,7 @@ def method_grid(g: _GridData, specs, method, meas, gains, mats, u0, info, disc, 
     b_one = -np.einsum("abkj,abj->abk", Bd, w0)
     return MethodGrid(method=method, inputs=("r",) + tuple(meas), gains=gains, A=A, B=B, C=C, D=D,
                       Ad=Ad, Bd=Bd, Cd=Cd, Dd=Dd, u_offset=u_off, margins=m, margins_discrete=md,
-                      failed=failed, info=dict(info, computation_delay=int(specs.computation_delay)), w0=w0, Bd_one=b_one, crossings=cr, crossings_discrete=cr_d,
+                      failed=failed, info=dict(info, computation_delay=max(int(specs.computation_delay), inside)), w0=w0, Bd_one=b_one, crossings=cr, crossings_discrete=cr_d,
                       gain_jumps=_sm.gain_jumps({k: v for k, v in gains.items() if k not in TUNING_KNOBS}))
 
 

@@ -33,7 +33,7 @@ def controller_arrays(name: str, mg, controller, sample_time: float, u_limit: fl
     -------
     dict of str to ndarray
         ``c_A (n1, n2, nk, nk)``, ``c_B (n1, n2, nk, 1+m)``, ``c_C (n1, n2, 1, nk)``,
-        ``c_D (n1, n2, 1, 1+m)``, ``c_nk``, ``c_u0``, ``c_w0``, ``c_dt``, ``c_inputs``, ``c_u_limit``, the
+        ``c_D (n1, n2, 1, 1+m)``, ``c_nk``, ``c_u0``, ``c_w0``, ``c_dt``, ``c_inputs``, ``c_u_limit``, ``c_computation_delay``, the
         continuous design ``c_cont_A .. c_cont_D``, and the schedule data ``c_schedule_*``. The law:
         ``x[n+1] = A x[n] + B w[n]``, ``u_v[n] = u0 + C x[n] + D w[n]``, ``w = [r - r0; y - y0]`` (SI).
     """
@@ -46,7 +46,9 @@ def controller_arrays(name: str, mg, controller, sample_time: float, u_limit: fl
            f"{c}_nk": np.full((n1, n2), nk), f"{c}_u0": u0, f"{c}_w0": w0, f"{c}_dt": np.array(sample_time),
            f"{c}_inputs": np.array(list(mg.inputs)), f"{c}_u_limit": np.array(u_limit),
            f"{c}_cont_A": mg.A, f"{c}_cont_B": mg.B, f"{c}_cont_C": mg.C, f"{c}_cont_D": mg.D,
-           f"{c}_schedule_rule": np.array(SCHEDULE_RULE)}
+           f"{c}_schedule_rule": np.array(SCHEDULE_RULE),
+           # samples of computation delay inside c_A .. c_D (its last states): a reader must not add it again
+           f"{c}_computation_delay": np.array(int((mg.info or {}).get("computation_delay", 0)))}
     if controller is not None:
         out[f"{c}_schedule_axes"] = np.array(list(controller.schedule))
         for k, ax in enumerate(controller.schedule_grid):
