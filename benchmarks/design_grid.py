@@ -3,7 +3,7 @@
 Prints the time per grid point of each stage and in total, and writes the
 gains (CSV, JSON) and controllers (.mat) of the run to a temporary folder.
 Usage: ``python benchmarks/design_grid.py [n]`` (default 20; CI smoke test: 3).
-Target (issue 4): the 20 x 20 grid, LQI and PID plus margins, in < 0.5 s.
+Target: the 20 x 20 grid, LQI and PID plus margins, in < 0.5 s.
 """
 from __future__ import annotations
 

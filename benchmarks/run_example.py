@@ -2,7 +2,7 @@
 
 Runs ``servo_design.workflow.run`` on the README's main-job config into a
 temporary folder and prints the stage times, the total and its ratio to the
-60 s budget of issue 6 (no assertion: this is a measurement).
+60 s budget of the main example (no assertion: this is a measurement).
 
 Usage::
 

@@ -3,7 +3,7 @@
 Prints tasks per second, the parallel efficiency from 1 to 2 workers, and the
 time of one Monte-Carlo sample (fixed-design check over the grid plus the
 nonlinear scenarios: median wall and CPU time over the first samples, in process).
-Targets: >= 80 % efficiency on this 2-core machine (issue 7); one sample <= 10 ms (issue 15).
+Targets: >= 80 % efficiency on this 2-core machine; one sample <= 10 ms.
 
     python benchmarks/sweep_scaling.py [--samples N] [--config PATH]
 """

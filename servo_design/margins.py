@@ -14,7 +14,7 @@ For a loop ``L`` (negative feedback, ``S = 1 / (1 + L)``):
   its own crossing's frequency (python-control's selection with ``returnall=False``).
 
 Differences from ``control.stability_margins``: a phase crossover at ``w = 0`` (an
-integrator makes python-control report one, #784) is never counted, and the search
+integrator: upstream bug python-control#784) is never counted, and the search
 covers the given frequency grid only (for a sampled loop ``0 < w < pi / dt``, as
 python-control). Crossings are found on a grid (sign changes of ``|L| - 1`` and of
 ``Im L``) and refined on the exact response (regula falsi), batched over many loops.

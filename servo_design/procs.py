@@ -1,4 +1,4 @@
-"""Worker pools whose processes die with their parent (issue 13, item 3).
+"""Worker pools whose processes die with their parent.
 
 A ``kill -9`` of the tool must not leave pool workers behind: orphans hold
 memory, block forever on their task queue and keep the caller's stdout/stderr

@@ -34,7 +34,7 @@ def _sweep(num, den, w):
 
 def test_margins_with_integrator_match_dense_sweep():
     # Type-2 loop (PI on an integrating plant): the phase tends to -180 deg as w -> 0,
-    # the case where python-control has reported a spurious gain margin (#784).
+    # the case where python-control has reported a spurious gain margin (upstream bug python-control#784).
     P, K, num, den = _pi_hydraulic_loop()
     a = an.analyze_loop(P, K, step=False)
     pm_ref, gm_ref = _sweep(num, den, np.logspace(-3, 4, 400_000))

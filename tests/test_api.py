@@ -1,4 +1,4 @@
-"""The public API (issue 16 items 1-2): docs/api.md runs as written, and the scaled models give true margins.
+"""The public API: docs/api.md runs as written, and the scaled models give true margins.
 
 Every ```python block of docs/api.md is executed in order in one namespace, from
 the repository root's configs, in a temporary working folder (budget ~30 s).

@@ -1,4 +1,4 @@
-"""Bad-input suite: broken configs, each with its exact one-line message (issues 6 and 8).
+"""Bad-input suite: broken configs, each with its exact one-line message.
 
 Each case mutates the bundled industrial example (a valid config) in one place,
 writes it as YAML and checks the exact ConfigError text and key path; the CLI

@@ -1,4 +1,4 @@
-"""Hydraulic behaviour of the grid designs on the industrial example (issue 4 follow-up).
+"""Hydraulic behaviour of the grid designs on the industrial example.
 
 References are independent of the design code: python-control's step response and
 ``step_info``, the closed form K_v < 2 zeta_h omega_h of an x_p-only loop, scipy's DARE,

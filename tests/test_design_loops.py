@@ -1,4 +1,4 @@
-"""Grid designs of velocity, force and pressure loops (issue 9).
+"""Grid designs of velocity, force and pressure loops.
 
 References are independent of the design layer: loop margins from a dense frequency
 sweep of the full SI plant (all six states, the free position included) and the

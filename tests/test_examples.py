@@ -1,6 +1,6 @@
 """The main job on every bundled example: `servo-design run` writes a complete, valid report.
 
-Issue 6 acceptance: each example config runs to the end in CI and writes every
+Acceptance of the examples: each example config runs to the end in CI and writes every
 output; the HTML has each section and one embedded image per figure file, the
 PDF has a page per section and per detail point, and results.json validates
 against its documented schema with no NaN or infinity.
@@ -82,7 +82,7 @@ def _sampled_loop(lin, ctrl, c, i, j):
 
 
 def _check_export(out, doc):
-    """Issue 14 item 7: every sampled loop rebuilt from the exported files matches the reported margins.
+    """Every sampled loop rebuilt from the exported files matches the reported margins.
 
     Reference: python-control's stability_margins (frd method on a dense grid up to Nyquist; its poly
     method is numerically off on these sampled loops, see tests/test_margins.py), the reported PM and

@@ -1,4 +1,4 @@
-"""Shared helpers of the hardening tests (issue 8; no tests here): a small valid config and a strict JSON reader.
+"""Shared helpers of the hardening tests (no tests here): a small valid config and a strict JSON reader.
 
 The base config is written out here (not taken from the bundled examples, which
 other work changes): a 63/36 x 500 mm cylinder, 40 l/min valve at 35 bar per

@@ -1,4 +1,4 @@
-"""Hardening, robust defaults at their edges (issue 8 item 6).
+"""Hardening, robust defaults at their edges.
 
 The simulator's knobs (rtol, atol, max_steps, method) reject bad values with
 one line; the step limit is exact (a run needing N attempted steps passes

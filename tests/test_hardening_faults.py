@@ -1,4 +1,4 @@
-"""Hardening, numerical faults through the real run (issue 8 item 3).
+"""Hardening, numerical faults through the real run.
 
 Each case is one small real ``servo-design run`` (1 or 2 grid points, one
 controller, one short scenario, HTML only; a few seconds) that drives the

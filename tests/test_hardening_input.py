@@ -1,7 +1,7 @@
-"""Hardening, bad input (issue 8 item 1): the gaps left by tests/test_bad_configs.py.
+"""Hardening, bad input: the gaps left by tests/test_bad_configs.py.
 
 tests/test_bad_configs.py holds the main suite (75 cases through load_config
-and ``check``). Here: the classes of issue 8 it does not reach through
+and ``check``). Here: the classes of docs/hardening.md it does not reach through
 ``servo-design run`` (YAML syntax, ``!!python`` tags, deep nesting, huge
 files, alias bombs, non-UTF-8), the remaining physically impossible
 combinations (chamber B without volume, grid points at a stroke end, ...),
@@ -206,7 +206,7 @@ def test_out_folder_guard_holds_cwd_from_elsewhere(tmp_path, monkeypatch, capsys
 
 
 def test_valve_too_small_is_a_warning_not_an_error(tmp_path):
-    # issue 8 lists "a valve too small to reach the requested bandwidth" among the impossible combinations;
+    # docs/hardening.md lists "a valve too small to reach the requested bandwidth" among the impossible combinations;
     # the config layer reports it as a warning (the run still shows what the valve reaches): checked here
     # exactly, and through a real run in test_hardening_faults.py (it reaches results.json and the report)
     from servo_design.config import load_config

@@ -1,4 +1,4 @@
-"""Hardening, reproducibility and safe output (issue 8 items 4 and 5).
+"""Hardening, reproducibility and safe output.
 
 - The same config twice gives byte-identical results.json once the one
   documented timestamp (``provenance.created``) is removed; provenance holds

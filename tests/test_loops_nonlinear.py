@@ -1,6 +1,6 @@
-"""Velocity and force loops of the example configs, linear specs and nonlinear plant (issue 9).
+"""Velocity and force loops of the example configs, linear specs and nonlinear plant.
 
-Acceptance items of issue 9 on the real code path of a run (config -> plant -> trimmed and
+Acceptance items of the velocity, force and pressure loops on the real code path of a run (config -> plant -> trimmed and
 linearized grid -> ``design_grid`` -> ``schedule`` -> ``simulate`` on the nonlinear plant):
 
 - "the velocity loop meets its specs on the linear model and is verified nonlinearly"

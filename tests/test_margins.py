@@ -136,7 +136,7 @@ def test_crossings_match_python_control_on_20_points(grid_design, sampled):
 
 
 def test_industrial_pid_point0_three_crossings():
-    """The main example's PID at point #0 crosses 0 dB three times (the pressure feedback
+    """The main example's PID at grid point 0 crosses 0 dB three times (the pressure feedback
     damps the hydraulic mode): python-control gives PM 81.1, -75.7, 107.3 deg and GM 12.03,
     21.36 dB on the sampled loop; the reported PM is the signed -75.7 at 40.2 Hz."""
     from pathlib import Path

@@ -29,7 +29,7 @@ def test_laminar_resistance_hagen_poiseuille():
     assert q == pytest.approx(math.pi * (d / 2) ** 4 / (8 * eta) * dp / l, rel=1e-14)
 
 
-# ---------------------------------------------------------------- distributed lines (issue 9)
+# ---------------------------------------------------------------- distributed lines
 
 import numba
 import numpy as np

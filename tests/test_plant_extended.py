@@ -1,4 +1,4 @@
-"""Extended plant (issue 9): acceptance tests of the assembled plant against independent references.
+"""Extended plant: acceptance tests of the assembled plant against independent references.
 
 Distributed lines against the quarter-wave resonance c/(4 l) and against the lumped volume,
 the relief valve and the gas accumulator of the power unit against their closed forms, the

@@ -1,4 +1,4 @@
-"""Reliability, issue 13 items 4 and 5: every limit checked before work starts, no silent or late errors.
+"""Reliability: every limit checked before work starts, no silent or late errors.
 
 Every case runs the command line as a user would (``python -m servo_design.cli``
 in a subprocess) and states its exit code: 2 and exactly one line
@@ -317,7 +317,7 @@ JOBS["inert-run"] = ({"cfg.yaml": _dump(mutated({
 
 
 def test_keys_without_effect_warn_on_stderr_of_run(jobs):
-    # the three of the issue, through a real run: exit 0, one warning line each on stderr
+    # three keys without effect (as in docs/hardening.md), through a real run: exit 0, one warning line each on stderr
     r, folder, _ = jobs["inert-run"]
     assert r.returncode == 0, r.stderr
     assert "Traceback" not in r.stderr

@@ -1,4 +1,4 @@
-"""Reliability of the output folder (issue 13, items 1 and 2), through the CLI as a user runs it.
+"""Reliability of the output folder, through the CLI as a user runs it.
 
 - Nothing the tool did not write is removed: ``run`` and ``sweep`` refuse (exit 2,
   naming the entries) a folder with a user's file, before any work.

@@ -1,4 +1,4 @@
-"""No orphaned processes (issue 13, item 3), through the CLI as a user runs it.
+"""No orphaned processes, through the CLI as a user runs it.
 
 Each end-to-end test starts ``servo-design sweep`` or ``run`` with its stdout
 and stderr on pipes, waits until the workers exist, records every descendant

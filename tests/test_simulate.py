@@ -1,4 +1,4 @@
-"""Nonlinear closed-loop simulator: acceptance tests of issue 5 against independent references."""
+"""Nonlinear closed-loop simulator: acceptance tests against independent references."""
 from __future__ import annotations
 
 import math

@@ -1,4 +1,4 @@
-"""``servo-design simulate`` (issue 16 item 5), through the CLI as a subprocess.
+"""``servo-design simulate``, through the CLI as a subprocess.
 
 - The CLI equals the API (``servo_design.simulate`` on the same plant, controller and
   scenario, built here through the public stages) to 1e-12: a reference file (with an
@@ -196,7 +196,7 @@ def test_chirp_scenario():
 
 
 # --------------------------------------------------------------------------- bad input
-#: The issue's bad-CSV list, each through a subprocess: (id, option, file name, bytes, message after "error: ").
+#: Bad CSV files (the rules of docs/simulate.md), each through a subprocess: (id, option, file name, bytes, message after "error: ").
 BAD = [
     ("missing-column", "--command", "c.csv", b"t [s],x [-]\n0,0\n1,0\n",
      "c.csv: no column u_v, expected columns t [s], u_v [-] (found: t [s], x [-])"),

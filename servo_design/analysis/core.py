@@ -7,9 +7,9 @@ plant at ``z = e^{jw dt}``. Gain and phase margins follow python-control's
 ``stability_margins`` convention (:mod:`servo_design.margins`): every crossing on a
 dense grid, refined on the exact response; the reported PM and GM are the signed
 margins of the crossings with the smallest magnitude, each with its own frequency.
-Unlike python-control, a phase crossover at w = 0 (an integrator in the loop,
-#784) is not counted. :func:`margins_batch` is the tuners' fast screen on a grid
-(no refinement); :func:`sweep_margins` is an independent brute-force cross-check.
+Unlike python-control, a phase crossover at w = 0 (an integrator in the loop; the
+upstream bug python-control#784) is not counted. :func:`margins_batch` is the tuners'
+fast screen on a grid (no refinement); :func:`sweep_margins` is an independent brute-force cross-check.
 """
 from __future__ import annotations
 

@@ -440,7 +440,7 @@ def statefbk_iosystem(pt: LinearPoint, K):
     integrator is ``z' = x_p,s - x_d``, ours ``xi' = r_s - x_p,s``, so the integral
     gain changes sign. Inputs of clsys: ``[x_d (n), u_d]`` in scaled units.
     (feedfwd_pattern "trajgen": the "refgain" pattern with integral action builds a
-    wrong D in 0.10.2, #1189.)
+    wrong D in 0.10.2, upstream bug python-control#1189.)
     """
     import control as ct
     As, Bs, _ = pt.scaled()

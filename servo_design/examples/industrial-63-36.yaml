@@ -15,8 +15,8 @@
 #   assumptions of this example.
 # - valve: rated flow 40 l/min at 35 bar per land (70 bar valve drop), the way
 #   servo-valve catalogues rate their flow sizes; 80 Hz at -90 deg and damping
-#   0.7 are typical of a two-stage servo valve of this size (values of the
-#   servo-design issue-6 reference config; use your valve's data sheet).
+#   0.7 are typical of a two-stage servo valve of this size (assumed values;
+#   use your valve's data sheet).
 # - fluid: ISO VG 46 (ISO 3448: 46 mm^2/s at 40 degC), bulk modulus after Lee
 #   (1977), thesis eq. 3.1.12 (a1 = 0.5, a2 = 90, a3 = 3, E_max = 18000 bar).
 # - valve centre: servo valves leak at the centre (catalogues state a quiescent
