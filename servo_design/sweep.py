@@ -578,6 +578,8 @@ class SweepResult:
     stats: dict[str, Any]
     provenance: dict[str, Any]
     warnings: list[str]
+    #: the nominal config's DesignSpecs (spec lines of the report); None when not known
+    design_specs: Any = None
 
 
 def _columns(rows: list[dict], first: Sequence[str]) -> list[str]:
@@ -634,7 +636,28 @@ def load_sweep(path: str | Path) -> tuple[Any, dict, SweepSpec, str]:
     spec = parse_sweep(section, data)
     for v in make_variants(spec, data)[:1] if spec.kind == "study" else []:
         parse_config(v.raw, source=f"{p} (first variant)")
+    _check_swept_keys_act(spec, data, str(p))
     return nominal, data, spec, sha
+
+
+def _check_swept_keys_act(spec: SweepSpec, base: dict, source: str) -> None:
+    """A swept key that the chosen models do not read is a config error (its sweep would vary nothing).
+
+    Each swept path is set alone, to its first study value or its distribution's centre,
+    and the config layer's "has no effect" warning for that path becomes the error.
+    """
+    kind = "study" if spec.kind == "study" else "monte_carlo"
+    values = ({k: v[0] for k, v in spec.study.items()} if spec.kind == "study"
+              else {d.path: d.a for d in spec.uncertain})
+    for path, value in values.items():
+        raw = copy.deepcopy(base)
+        set_path(raw, path, value)
+        for w in parse_config(raw, source=f"{source} ({path} set)").warnings:
+            if w.startswith(f"{path}: ") and " has no effect " in w:
+                why = w.split(" has no effect ", 1)[1]
+                where = f"sweep.{kind}.parameters.{path}"
+                raise ConfigError(where, f"{where}: has no effect {why}, expected a key that the chosen models "
+                                         "read (the sweep would vary nothing)")
 
 
 def task_store(out_dir: Path) -> Path:
@@ -775,7 +798,8 @@ def _run_sweep(nominal, base, spec, sha, out_dir: Path, *, executor, scheduler, 
     warnings = cache_warnings + [f"variant {r['index']}: {r['error']}" for r in rows if not r.get("ok")]
     prov = {"config_sha256": sha, "versions": versions(), "seed": spec.seed, "n_variants": len(variants),
             "reused_tasks": len(cached)}
-    result = SweepResult(nominal.name, spec.kind, spec, rows, cols, best, stats, prov, warnings)
+    result = SweepResult(nominal.name, spec.kind, spec, rows, cols, best, stats, prov, warnings,
+                         nominal.design_specs())
     write_sweep_outputs(result, out_dir, store, formats, option)
     if progress:
         print(f"sweep: {len(variants)} tasks ({len(cached)} reused, {len(todo)} run, "
