@@ -120,6 +120,7 @@ sweep:
       supply.pressure: [160 bar, 210 bar, 250 bar]
       # catalogue flow sizes of one servo-valve series (rated at 35 bar per land)
       valve.rated_flow: [25 l/min, 40 l/min, 63 l/min]
-  # the highest worst-case PID bandwidth over the envelope among the variants that
-  # meet every spec at every grid point (linear and nonlinear)
+  # the highest worst-case PID bandwidth over the envelope among the variants whose
+  # PID meets every linear spec at every grid point (all_specs_met; the nonlinear
+  # step metrics are in the table, outside this constraint)
   objective: {maximize: pid.bandwidth.worst, subject_to: all_specs}

@@ -107,8 +107,9 @@ def test_main_example_reports_gain_jumps(main_example):
             assert jumps[k] == pytest.approx(steps.max() / top if top > 0 else 0.0)
 
 
-# about 40 s over all bundled examples (designs only, no nonlinear runs)
-@pytest.mark.parametrize("name", sorted(p.stem for p in CONFIGS.glob("*.yaml")))
+# about 40 s over all bundled examples (designs only, no nonlinear runs); the sweep examples are left
+# out: their system is industrial-63-36's key for key (tests/test_sweep_examples.py checks it)
+@pytest.mark.parametrize("name", sorted(p.stem for p in CONFIGS.glob("*.yaml") if "\nsweep:" not in p.read_text()))
 def test_no_gain_changes_sign_between_neighbours(name, main_example):
     if name == "industrial-63-36":
         cfg, lin, gd = main_example

@@ -46,6 +46,14 @@ def _unit(path: str) -> tuple[str, float]:
     if spec is None:
         return "", 1.0
     u = spec.unit
+    if spec.display and spec.display != u and u != "dB":     # the config's own display unit (E_max in GPa)
+        from ..config import _converted
+        try:
+            f = _converted(1.0, u, spec.display)
+            if math.isclose(_converted(2.0, u, spec.display), 2.0 * f):    # linear units only (not degC)
+                return spec.display, f
+        except Exception:  # a display unit pint cannot reach: the table below
+            pass
     return DISPLAY.get(u, (u, 1.0))
 
 
@@ -162,6 +170,11 @@ def _groups(result, path: str, ok: list[dict]) -> list[tuple[str, list[dict]]]:
     return out
 
 
+def _controllers(cols: list[str]) -> list[str]:
+    """Controllers of the metric columns, in order of appearance (one figure each)."""
+    return list(dict.fromkeys(c.split(".", 1)[0] for c in cols))
+
+
 def _fails(rows: list[dict], col: str, limit: float | None, rule: str) -> tuple[np.ndarray, np.ndarray]:
     """(failed by the run's own flag, beyond the spec limit but without a flag in the row).
 
@@ -180,68 +193,79 @@ def _fails(rows: list[dict], col: str, limit: float | None, rule: str) -> tuple[
 
 
 def study_figures(result) -> list[tuple[str, str]]:
-    """Worst-case specs against each swept parameter, one line per value of the other parameters."""
+    """Worst-case specs against each swept parameter (one figure per controller), one line per
+    value of the other parameters."""
     import matplotlib
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    figs = []
     ok = [r for r in result.rows if r.get("ok")]
     mets = _metric_columns(result)
-    specs = getattr(result, "design_specs", None)
+    figs = []
     for path in result.spec.study:
-        unit, f = _unit(path)
-        if not mets or not np.isfinite([_num(r.get(path)) for r in ok]).any():
+        if not np.isfinite([_num(r.get(path)) for r in ok]).any():
             continue
-        groups = _groups(result, path, ok)
-        colours = plt.cm.viridis(np.linspace(0.0, 0.85, max(len(groups), 1)))
-        n = len(mets)
-        cols = min(3, n)
-        nrows = int(math.ceil(n / cols))
-        spare = nrows * cols > n          # an empty panel takes the legend
-        fig, axes = plt.subplots(nrows, cols, figsize=(8.0, 2.25 * nrows + (0 if spare else 0.6)), squeeze=False)
-        beyond_any = False
-        for ax, m in zip(axes.flat, mets):
-            metric = _metric_of(m)
-            limit = spec_limit(metric, specs)
-            for (label, rows), colour in zip(groups, colours):
-                x = np.array([_num(r.get(path)) * f for r in rows])
-                y = np.array([_num(r.get(m)) for r in rows])
-                failed, beyond = _fails(rows, m, limit, METRICS[metric][2])
-                beyond_any |= bool(beyond.any())
-                order = np.argsort(x)
-                ax.plot(x[order], y[order], color=colour, lw=1.2, marker="o", ms=3.5, label=label or None, zorder=2)
-                ax.scatter(x[failed], y[failed], s=70, facecolors="none", edgecolors="tab:red", linewidths=1.5,
-                           zorder=3)
-                ax.scatter(x[beyond], y[beyond], s=70, marker="^", facecolors="none", edgecolors="tab:orange",
-                           linewidths=1.5, zorder=3)
-            allv = np.array([_num(r.get(m)) for r in ok])
-            _fit_limits(ax, allv, limit, METRICS[metric][2], vertical=False)
-            _draw_limit(ax, metric, limit, vertical=False)
-            ax.set_title(_title(m), fontsize=8)
-            ax.set_xlabel(f"{path} [{unit}]" if unit else path, fontsize=7)
-            ax.tick_params(labelsize=7)
-            ax.ticklabel_format(axis="both", useOffset=False, style="plain")
-            ax.grid(alpha=0.3)
-        handles, labels = axes.flat[0].get_legend_handles_labels()
-        handles.append(plt.Line2D([], [], ls="none", marker="o", ms=8, mfc="none", mec="tab:red", mew=1.5))
-        labels.append("spec failed (the run's verdict)")
-        if beyond_any:
-            handles.append(plt.Line2D([], [], ls="none", marker="^", ms=8, mfc="none", mec="tab:orange", mew=1.5))
-            labels.append("beyond the spec limit, not\njudged by the run's verdict")
-        for ax in list(axes.flat)[n:]:
-            ax.set_axis_off()
-        if spare:
-            axes.flat[n].legend(handles, labels, loc="center", fontsize=7, frameon=False)
-            fig.tight_layout()
-        else:
-            fig.legend(handles, labels, loc="lower center", ncol=min(3, len(labels)), fontsize=7, frameon=False)
-            fig.tight_layout(rect=(0, 0.6 / (2.25 * nrows + 0.6) + 0.02, 1, 1))
-        others = [p for p in result.spec.study if p != path]
-        how = (f"; one line per value of {', '.join(others)}" if others and result.spec.study_mode == "grid"
-               else "")
-        figs.append((f"Worst case over the envelope against {path}{how}. Dashed red: the spec limit, "
-                     "its failing side shaded", _png(fig)))
+        for ctrl in _controllers(mets):
+            figs.append(_study_figure(result, path, ctrl, ok, [m for m in mets if m.split(".", 1)[0] == ctrl]))
     return figs
+
+
+def _study_panel(ax, result, path: str, m: str, groups, colours) -> bool:
+    """One metric against ``path``; True if a value lies beyond the limit without a verdict flag."""
+    unit, f = _unit(path)
+    metric = _metric_of(m)
+    limit = spec_limit(metric, getattr(result, "design_specs", None))
+    beyond_any = False
+    for (label, rows), colour in zip(groups, colours):
+        x = np.array([_num(r.get(path)) * f for r in rows])
+        y = np.array([_num(r.get(m)) for r in rows])
+        failed, beyond = _fails(rows, m, limit, METRICS[metric][2])
+        beyond_any |= bool(beyond.any())
+        order = np.argsort(x)
+        ax.plot(x[order], y[order], color=colour, lw=1.2, marker="o", ms=3.5, label=label or None, zorder=2)
+        ax.scatter(x[failed], y[failed], s=70, facecolors="none", edgecolors="tab:red", linewidths=1.5, zorder=3)
+        ax.scatter(x[beyond], y[beyond], s=70, marker="^", facecolors="none", edgecolors="tab:orange",
+                   linewidths=1.5, zorder=3)
+    allv = np.array([_num(r.get(m)) for rows in (g[1] for g in groups) for r in rows])
+    _fit_limits(ax, allv, limit, METRICS[metric][2], vertical=False)
+    _draw_limit(ax, metric, limit, vertical=False)
+    ax.set_title(_title(m), fontsize=8)
+    ax.set_xlabel(f"{path} [{unit}]" if unit else path, fontsize=7)
+    ax.tick_params(labelsize=7)
+    ax.ticklabel_format(axis="both", useOffset=False, style="plain")
+    ax.grid(alpha=0.3)
+    return beyond_any
+
+
+def _study_figure(result, path: str, ctrl: str, ok: list[dict], mets: list[str]) -> tuple[str, str]:
+    """One controller's metrics against ``path``, three panels a row, the legend in a spare panel."""
+    import matplotlib.pyplot as plt
+    groups = _groups(result, path, ok)
+    colours = plt.cm.viridis(np.linspace(0.0, 0.85, max(len(groups), 1)))
+    n = len(mets)
+    cols = min(3, n)
+    nrows = int(math.ceil(n / cols))
+    spare = nrows * cols > n
+    fig, axes = plt.subplots(nrows, cols, figsize=(8.0, 2.25 * nrows + (0 if spare else 0.6)), squeeze=False)
+    beyond_any = False
+    for ax, m in zip(axes.flat, mets):
+        beyond_any |= _study_panel(ax, result, path, m, groups, colours)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    handles.append(plt.Line2D([], [], ls="none", marker="o", ms=8, mfc="none", mec="tab:red", mew=1.5))
+    labels.append("spec failed (the run's verdict)")
+    if beyond_any:
+        handles.append(plt.Line2D([], [], ls="none", marker="^", ms=8, mfc="none", mec="tab:orange", mew=1.5))
+        labels.append("beyond the spec limit, not\njudged by the run's verdict")
+    for ax in list(axes.flat)[n:]:
+        ax.set_axis_off()
+    if spare:
+        axes.flat[n].legend(handles, labels, loc="center", fontsize=7, frameon=False)
+        fig.tight_layout()
+    else:
+        fig.legend(handles, labels, loc="lower center", ncol=min(3, len(labels)), fontsize=7, frameon=False)
+        fig.tight_layout(rect=(0, 0.6 / (2.25 * nrows + 0.6) + 0.02, 1, 1))
+    others = [p for p in result.spec.study if p != path]
+    how = f"; one line per value of {', '.join(others)}" if others and result.spec.study_mode == "grid" else ""
+    return (f"{CONTROLLER_LABELS.get(ctrl, ctrl)}: worst case over the envelope against {path}{how}. Dashed red: "
+            "the spec limit, its failing side shaded", _png(fig))
 
 
 def _mc_columns(result) -> list[str]:
@@ -257,10 +281,17 @@ def mc_figures(result) -> list[tuple[str, str]]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     ok = [r for r in result.rows if r.get("ok")]
-    mets = _mc_columns(result)
-    if not ok or not mets:
+    if not ok:
         return []
+    return [fig for c in _controllers(_mc_columns(result))
+            for fig in _mc_figure(result, ok, [m for m in _mc_columns(result) if m.split(".", 1)[0] == c])]
+
+
+def _mc_figure(result, ok: list[dict], mets: list[str]) -> list[tuple[str, str]]:
+    """One controller's histograms."""
+    import matplotlib.pyplot as plt
     specs = getattr(result, "design_specs", None)
+    c = mets[0].split(".", 1)[0]
     n = len(mets)
     cols = min(2, n)
     nrows = int(math.ceil(n / cols))
@@ -289,7 +320,7 @@ def mc_figures(result) -> list[tuple[str, str]]:
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
     fig.tight_layout()
-    return [("Distribution over the samples (worst case over the envelope per sample; the nonlinear step at the "
+    return [(f"{CONTROLLER_LABELS.get(c, c)}: distribution over the samples (worst case over the envelope per sample; the nonlinear step at the "
              "envelope's centre). Dashed red: the spec limit, its failing side shaded", _png(fig))]
 
 
@@ -316,7 +347,7 @@ def _display_row(row: dict) -> dict:
 
 def table_columns(result) -> list[str]:
     """The report table's columns: the variant, the verdict, passing points and each worst metric."""
-    lead = [c for c in ("index", "ok", "seed") if c in result.columns]
+    lead = [c for c in ("index", "ok") if c in result.columns]        # a sample's seed: in sweep.csv
     swept = list(result.spec.study) if result.kind == "study" else [d.path for d in result.spec.uncertain]
     rest = [c for c in result.columns if c == "all_specs_met" or c.endswith(".n_pass")]
     mets = [c for c in result.columns if _metric_of(c) is not None]
