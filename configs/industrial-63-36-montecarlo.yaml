@@ -8,7 +8,11 @@
 #     servo-design check configs/industrial-63-36-montecarlo.yaml
 # and run with
 #     servo-design sweep configs/industrial-63-36-montecarlo.yaml
-# Results: reports/industrial-63-36-montecarlo-sweep/.
+# (100 samples; 1.5 min on two shared cores here). Results:
+# reports/industrial-63-36-montecarlo-sweep/. With seed 1, 25 of the 100 samples
+# keep |PM| >= 60 deg: the PID tuned on the pure oil's 1.8 GPa loses phase margin
+# on a softer oil column (mean E_max 1.70 GPa where the margin holds, 1.44 GPa
+# where it does not) - the question this study is there to answer.
 #
 # Sources of the values:
 # - cylinder: bore 63 mm with rod 36 mm is a standard pairing of the ISO 3320

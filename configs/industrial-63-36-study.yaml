@@ -6,7 +6,7 @@
 # grid, the PID at every point, schedule, nonlinear verification at every point).
 # Validate with
 #     servo-design check configs/industrial-63-36-study.yaml
-# and run with (9 variants; about 1.5 min on two cores)
+# and run with (9 variants; 1.5 to 2 min on two shared cores here)
 #     servo-design sweep configs/industrial-63-36-study.yaml
 # Results: reports/industrial-63-36-study-sweep/ (sweep.csv, sweep.json, summary report).
 #

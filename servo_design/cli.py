@@ -219,9 +219,10 @@ def cmd_check(args) -> int:
 
 def cmd_init(args) -> int:
     if args.list:
+        width = max(26, *(len(n) for n in example_names()))
         for name in example_names():
             first = example_text(name).splitlines()[0].lstrip("# ").removeprefix("servo-design run config: ")
-            print(f"{name:<26} {first}")
+            print(f"{name:<{width}} {first.replace('servo-design sweep config: ', 'sweep: ')}")
         return EXIT_OK
     text = example_text(args.example)
     path = Path(args.path) if args.path else Path(f"{args.example}.yaml")

@@ -7,6 +7,7 @@ example checks the wiring end to end.
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import types
@@ -60,10 +61,14 @@ def test_init_list(capsys):
     assert main(["init", "--list"]) == 0
     out = capsys.readouterr().out.splitlines()
     names = [ln.split()[0] for ln in out]
-    assert names == ["force-test-cylinder", "heavy-load", "industrial-63-36", "long-line-actuator",
-                     "motor-speed-drive", "power-unit-rig", "symmetric-high-response"]
+    assert names == ["force-test-cylinder", "heavy-load", "industrial-63-36", "industrial-63-36-montecarlo",
+                     "industrial-63-36-study", "long-line-actuator", "motor-speed-drive", "power-unit-rig",
+                     "symmetric-high-response"]
     line = out[names.index("industrial-63-36")]
     assert "63/36" not in line and line.endswith("industrial position axis (the README's main job).")
+    assert out[names.index("industrial-63-36-study")].endswith(
+        "sweep: supply pressure x valve size on the industrial axis.")
+    assert len({len(re.match(r"\S+ +", ln).group()) for ln in out}) == 1     # the descriptions in one column
 
 
 def test_init_refuses_to_overwrite(tmp_path, capsys):
@@ -79,8 +84,9 @@ def test_init_unknown_example(tmp_path, capsys):
     assert main(["init", "--example", "heavy-lod", str(tmp_path / "x.yaml")]) == 2
     err = capsys.readouterr().err
     assert err == ("servo-design: error: --example: unknown example 'heavy-lod' (did you mean 'heavy-load'?), "
-                   "expected one of: force-test-cylinder, heavy-load, industrial-63-36, long-line-actuator, "
-                   "motor-speed-drive, power-unit-rig, symmetric-high-response\n")
+                   "expected one of: force-test-cylinder, heavy-load, industrial-63-36, industrial-63-36-montecarlo, "
+                   "industrial-63-36-study, long-line-actuator, motor-speed-drive, power-unit-rig, "
+                   "symmetric-high-response\n")
     assert list(tmp_path.iterdir()) == []
 
 
