@@ -238,5 +238,5 @@ def test_a_wide_sweep_table_is_split_to_fit_the_page(tmp_path, monkeypatch):
     cols = table_columns(res)
     # index, ok, the swept pressure, all_specs_met, three n_pass and 3 x 6 worst values
     assert len(cols) == 3 + 1 + 3 + 18
-    assert html.count('<table class="sweep">') == math.ceil((len(cols) - 1) / (TABLE_COLUMNS - 1)) > 1
+    assert html.count('<table class="sweep') == math.ceil((len(cols) - 1) / (TABLE_COLUMNS - 1)) > 1
     assert _table_overflow(html) == []
