@@ -279,12 +279,11 @@ def mc_figures(result) -> list[tuple[str, str]]:
     """Histograms of margins and step metrics over the samples, with the spec limit marked."""
     import matplotlib
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     ok = [r for r in result.rows if r.get("ok")]
     if not ok:
         return []
-    return [fig for c in _controllers(_mc_columns(result))
-            for fig in _mc_figure(result, ok, [m for m in _mc_columns(result) if m.split(".", 1)[0] == c])]
+    cols = _mc_columns(result)
+    return [fig for c in _controllers(cols) for fig in _mc_figure(result, ok, [m for m in cols if m.startswith(c + ".")])]
 
 
 def _mc_figure(result, ok: list[dict], mets: list[str]) -> list[tuple[str, str]]:
