@@ -283,7 +283,8 @@ def mc_figures(result) -> list[tuple[str, str]]:
     if not ok:
         return []
     cols = _mc_columns(result)
-    return [fig for c in _controllers(cols) for fig in _mc_figure(result, ok, [m for m in cols if m.startswith(c + ".")])]
+    return [fig for c in _controllers(cols)
+            for fig in _mc_figure(result, ok, [m for m in cols if m.startswith(c + ".")])]
 
 
 def _mc_figure(result, ok: list[dict], mets: list[str]) -> list[tuple[str, str]]:
@@ -319,7 +320,8 @@ def _mc_figure(result, ok: list[dict], mets: list[str]) -> list[tuple[str, str]]
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
     fig.tight_layout()
-    return [(f"{CONTROLLER_LABELS.get(c, c)}: distribution over the samples (worst case over the envelope per sample; the nonlinear step at the "
+    return [(f"{CONTROLLER_LABELS.get(c, c)}: distribution over the samples (worst case over the envelope per "
+             "sample; the nonlinear step at the "
              "envelope's centre). Dashed red: the spec limit, its failing side shaded", _png(fig))]
 
 
