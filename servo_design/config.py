@@ -480,6 +480,14 @@ SPEC_PARAMS = {
                                low_open=True, display="s"),
     "sensitivity_peak": ParamSpec("Largest peak of the sensitivity |S| (Ms < 2 is the usual rule)", "", 2.0,
                                   1.0, 100.0),
+    "steady_state_error": ParamSpec("Largest error at the end of a nonlinear step, as a fraction of the step size "
+                                    "(default: the 2 % settling band)", "", 0.02, 0.0, 1.0, display="%"),
+    "load_step_deviation": ParamSpec("Largest peak deviation of the controlled signal after a nonlinear load step, "
+                                     "a plain number in the SI unit of the loop's signal (m; m/s, rad/s for a "
+                                     "motor's speed; N; Pa); none: no demand", "", None, 0.0, 1e12, low_open=True),
+    "load_step_recovery": ParamSpec("Longest time from a nonlinear load step until the deviation stays within 10 % "
+                                    "of its peak; none: the settling_time spec (no demand if that is none)", "s",
+                                    None, 0.0, 100.0, low_open=True, display="s"),
     "valve_command_limit": ParamSpec("Largest valve command |u_v| the step may demand", "", 1.0, 0.0, 1.0,
                                      low_open=True, display="%"),
 }

@@ -40,6 +40,10 @@ class DesignEntry:
     nonlinear: dict[str, Any] | None = None
     sampled: dict[str, float | None] | None = None
     crossings: list[dict[str, Any]] = field(default_factory=list)
+    #: Every failed verdict item: {category (servo_design.verdict.CATEGORIES), text, severity}.
+    failures: list[dict[str, Any]] = field(default_factory=list)
+    #: The nonlinear verdict per scenario: [{scenario, label, met, failures (texts)}].
+    scenarios: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def failed_keys(self) -> list[str]:
@@ -139,6 +143,27 @@ class VerificationRun:
     label: str
     metrics: dict[str, Any]
     signal: str = "x_p"
+    failures: list[dict[str, Any]] = field(default_factory=list)   # servo_design.verdict.Failure dicts
+
+
+@dataclass
+class MidpointRun:
+    """A nonlinear run of a scheduled controller at a new point of the refined grid (between grid points).
+
+    ``refined_index``: its (a, b) in the refined grid (grid point (i, j) sits at (2i, 2j));
+    ``neighbours``: the flat indices of the grid points its failures count against.
+    """
+
+    refined_index: tuple[int, int]
+    neighbours: list[int]
+    x_p: float
+    p_L: float
+    F_ext: float
+    controller: str
+    scenario: str
+    label: str
+    metrics: dict[str, Any]
+    failures: list[dict[str, Any]] = field(default_factory=list)
 
 
 @dataclass
@@ -188,6 +213,7 @@ class RunResult:
     linear_grid: Any = field(default=None, repr=False)
     controller_exports: dict[str, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
     runs: list[VerificationRun] = field(default_factory=list)   # every verification run, all grid points
+    midpoints: list[MidpointRun] = field(default_factory=list)  # the runs between grid points
 
     @property
     def verification_runs(self) -> list[VerificationRun]:
@@ -228,13 +254,16 @@ class RunResult:
                 # margins are signed (python-control's convention): the worst is the smallest magnitude
                 mag = (lambda vi: abs(vi[0])) if s["key"] in ("phase_margin", "gain_margin") else None
                 v, i = (min if s["kind"] == "min" else max)(vals, key=mag)
-                # "met" follows the verdict (the same strict rule), not a re-comparison
+                # "met" follows the verdict of the loop these values come from (linear and sampled),
+                # the same strict rule, not a re-comparison; the nonlinear runs have their own rows
                 met = len(vals) == len(entries) and not any(
-                    s["key"] in d.failed_keys or "stability" in d.failed_keys for _, d in entries)
+                    s["key"] in lk or "stability" in lk for lk in (loop_keys(d) for _, d in entries))
                 specs.append({**s, "worst": v, "worst_index": i, "met": met})
             worst = worst_point(entries)
+            from .verdict import category_counts
             rows.append({"controller": c, "label": CONTROLLER_LABELS.get(c, c), "n_points": len(entries),
-                         "n_pass": n_pass, "specs": specs, "worst_index": worst})
+                         "n_pass": n_pass, "specs": specs, "worst_index": worst,
+                         "categories": category_counts([(p.index, d) for p, d in entries])})
         return rows
 
     def to_json(self) -> dict[str, Any]:
@@ -257,12 +286,18 @@ class RunResult:
             "all_specs_met": self.all_specs_met,
             "operating_points": [point_json(p) for p in self.points],
             "summary": [{"controller": r["controller"], "n_points": r["n_points"], "n_pass": r["n_pass"],
-                         "worst_index": r["worst_index"],
+                         "worst_index": r["worst_index"], "categories": r["categories"],
                          "specs": [{"key": s["key"], "worst": s["worst"], "worst_index": s["worst_index"],
                                     "met": s["met"]} for s in r["specs"]]} for r in self.summary()],
             "between_points": self.between_points,
             "verification": [{"point": v.point, "controller": v.controller, "scenario": v.scenario,
-                              "metrics": v.metrics} for v in self.verification_runs],
+                              "label": v.label, "met": not v.failures,
+                              "failures": [f["text"] for f in v.failures], "metrics": v.metrics}
+                             for v in self.verification_runs],
+            "midpoints": [{"refined_index": list(m.refined_index), "neighbours": list(m.neighbours), "x_p": m.x_p,
+                           "p_L": m.p_L, "F_ext": m.F_ext, "controller": m.controller, "scenario": m.scenario,
+                           "label": m.label, "met": not m.failures, "failures": [f["text"] for f in m.failures],
+                           "metrics": m.metrics} for m in self.midpoints],
             "detail_points": [d.index for d in self.details],
             "warnings": list(self.warnings),
         }
@@ -320,8 +355,9 @@ def point_json(p: PointEntry) -> dict[str, Any]:
                             "phase_margin_deg": d.phase_margin_deg, "crossover_hz": d.crossover_hz,
                             "crossings": d.crossings,
                             "bandwidth_hz": d.bandwidth_hz, "step": d.step, "sampled": d.sampled,
-                            "nonlinear": d.nonlinear,
-                            "meets_specs": d.meets_specs, "failed_specs": list(d.failed_specs)}
+                            "nonlinear": d.nonlinear, "nonlinear_verdict": list(d.scenarios),
+                            "meets_specs": d.meets_specs, "failed_specs": list(d.failed_specs),
+                            "failures": [{"category": f["category"], "text": f["text"]} for f in d.failures]}
                         for c, d in p.designs.items()}}
 
 
@@ -382,6 +418,13 @@ def unique(seq):
 _FAILED_KEYS = (("phase margin", "phase_margin"), ("gain margin", "gain_margin"), ("bandwidth", "bandwidth"),
                 ("crossover", "crossover"), ("overshoot", "overshoot"), ("settling", "settling_time"),
                 ("sensitivity", "sensitivity_peak"), ("unstable", "stability"))
+
+
+def loop_keys(d: DesignEntry) -> list[str]:
+    """Spec keys failed by the linear and sampled loop of a design (not its nonlinear runs)."""
+    if not d.failures:
+        return failed_keys(d.failed_specs)
+    return failed_keys([f["text"] for f in d.failures if f["category"] in ("linear", "sampled")])
 
 
 def failed_keys(failed: Sequence[str]) -> list[str]:

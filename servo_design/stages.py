@@ -148,22 +148,38 @@ def schedulable(gd, lin):
     return dataclasses.replace(gd, axis_names=("x_p", "p_L"), coords=(np.asarray(gd.coords[0], float), axis))
 
 
-def check_between(lin, grid_design, plant, method, controller=None) -> dict[str, Any]:
-    """Scheduled controller (``controller``, else built here) on a grid refined to the midpoints
-    between design points."""
+def refined_grid(lin, grid_design, plant):
+    """The LinearGrid refined to the midpoints between design points (on the schedule's axes x_p, p_L),
+    or None for a design without a grid schedule. Grid point (i, j) sits at (2i, 2j)."""
+    if isinstance(grid_design, _PointwiseDesign):
+        return None
+    gd = schedulable(grid_design.gd, lin)
+    pos = refine(np.asarray(gd.coords[0], float))
+    q = refine(np.asarray(gd.coords[1], float))
+    return trim_and_linearize_kw(plant, pos, {"load_pressures": q})
+
+
+def check_between(lin, grid_design, plant, method, controller=None, fine=None) -> dict[str, Any]:
+    """Scheduled controller (``controller``, else built here) on the linear plants of the grid refined to
+    the midpoints between design points (``fine``, else :func:`refined_grid`).
+
+    Returns the summary of results.json's ``between_points`` with ``points``: per failing point of
+    the refined grid its ``refined_index`` [a, b] and ``failures`` (texts).
+    """
     if isinstance(grid_design, _PointwiseDesign):
         return {}
     from .design.schedule import check_between_points
     gd = schedulable(grid_design.gd, lin)
-    pos = refine(np.asarray(gd.coords[0], float))
-    q = refine(np.asarray(gd.coords[1], float))
-    fine = trim_and_linearize_kw(plant, pos, {"load_pressures": q})
+    fine = fine if fine is not None else refined_grid(lin, grid_design, plant)
     r = check_between_points(gd, fine, method, controller if controller is not None else
                              schedule_design(grid_design, method, plant))
     w = r.worst()
-    return {"ok": bool(r.safe), "n_points": int(pos.size * q.size), "n_failed": len(r.failed),
+    n = int(np.prod(np.shape(fine.ops.x_p)[:2]))
+    return {"ok": bool(r.safe), "n_points": n, "n_failed": len(r.failed),
             "worst": f"PM {w['pm']:.1f} deg, GM {w['gm']:.2f} dB, Ms {w['ms']:.2f}, {w['unstable']} unstable",
-            "failures": r.lines()[:20]}
+            "failures": r.lines()[:20],
+            "points": [{"refined_index": [int(a), int(b)], "failures": list(fs)}
+                       for (a, b), fs in sorted(r.failed.items())]}
 
 
 def refine(v: np.ndarray) -> np.ndarray:

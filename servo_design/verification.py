@@ -8,7 +8,10 @@ import time
 import numpy as np
 
 from .analysis.loops import design_at, quiet_loop, step_horizon
-from .results import CONTROLLER_LABELS, LoopData, PointEntry, ScenarioTrace, VerificationRun, num_or_none, unique
+from .config import MAX_SIM_SAMPLES, MAX_STEP_HORIZON_S
+from .results import (CONTROLLER_LABELS, LoopData, MidpointRun, PointEntry, ScenarioTrace, VerificationRun,
+                      num_or_none, unique)
+from .verdict import Failure, neighbours, required_horizon, run_failures, trace_checks
 from .sim.scenarios import REFERENCE_STEPS, jsonable, scenario_kwargs, scenario_for, scenario_label
 
 
@@ -26,8 +29,9 @@ def verify_all(plant, lin, points, details, controllers, designs, scheduled, sce
 
     Verification does not depend on ``report.detail_points`` (which decides
     only what is plotted): a point without plots gets only its closed-loop
-    step data (:func:`prediction_loop`) for the run's horizon and linear
-    prediction, and keeps the run's metrics, not its trace.
+    step data (:func:`prediction_loop`) for the linear prediction, and keeps
+    the run's metrics, not its trace. Each run lasts :func:`run_horizon` after
+    its event and is judged by :func:`servo_design.verdict.run_failures`.
     """
     by_index = {dp.index: dp for dp in details}
     runs: list[VerificationRun] = []
@@ -38,17 +42,122 @@ def verify_all(plant, lin, points, details, controllers, designs, scheduled, sce
             if ctrl is None:  # no schedule (reported above): verify the local design instead
                 ctrl = design_at(designs[c], p.grid_index, c).controller
             loop = dp.loops.get(c) if dp is not None else quiet_loop(lin, designs[c], p.grid_index, c, specs_obj)
+            lin_ts = linear_settling(p, c)
             for sc in scenarios:
+                h = run_horizon(specs_obj, lin_ts, sc)
                 try:
-                    tr = simulate_point(plant, ctrl, sc, p, loop, c, sensor=sensor, signal=specs_obj.controlled)
-                    runs.append(VerificationRun(p.index, c, tr.scenario, tr.label, tr.metrics, tr.signal))
+                    tr = simulate_point(plant, ctrl, with_horizon(sc, h), p, loop, c, sensor=sensor,
+                                        signal=specs_obj.controlled, horizon=h)
+                    fails = judge(tr.metrics, sc, tr.label, specs_obj, h, "nonlinear", plant)
+                    runs.append(VerificationRun(p.index, c, tr.scenario, tr.label, tr.metrics, tr.signal,
+                                                failures=[f.as_dict() for f in fails]))
                     if dp is not None:
                         dp.traces.append(tr)
                 except Exception as exc:
+                    text = (f"nonlinear {scenario_label(sc, plant.is_motor)}: the run failed "
+                            f"({type(exc).__name__}: {exc})")
                     warnings.append(f"point {p.index} {c} {sc.get('type')}: nonlinear run failed "
                                     f"({type(exc).__name__}: {exc})")
+                    runs.append(VerificationRun(p.index, c, sc.get("type", "?"), scenario_label(sc, plant.is_motor),
+                                                {"solver_failed": True}, specs_obj.controlled,
+                                                failures=[Failure("nonlinear", text).as_dict()]))
                 prog.advance()
     return runs
+
+
+def linear_settling(p: PointEntry, c: str) -> float | None:
+    """The linear (continuous) step's settling time of controller ``c`` at grid point ``p`` [s], or None."""
+    d = p.designs.get(c)
+    return num_or_none((d.step or {}).get("settling_time_s")) if d is not None else None
+
+
+def run_horizon(specs, linear_ts: float | None, sc: dict) -> float:
+    """Time a scenario runs after its event [s] (:func:`servo_design.verdict.required_horizon`), within
+    MAX_STEP_HORIZON_S and the MAX_SIM_SAMPLES of the controller's sample time."""
+    t0 = float(sc.get("time", 0.0) or 0.0)
+    cap = min(MAX_STEP_HORIZON_S, MAX_SIM_SAMPLES * specs.sample_time - t0)
+    own = float(sc["duration"]) - t0 if "duration" in sc else None
+    return required_horizon(specs, linear_ts, own, cap)
+
+
+def with_horizon(sc: dict, h: float) -> dict:
+    """The scenario lengthened to last ``h`` after its event (a chirp keeps its duration: it sets the sweep)."""
+    if "duration" not in sc or sc["type"] == "chirp":
+        return sc
+    t0 = float(sc.get("time", 0.1 * h if sc["type"] == "load_step" else 0.0) or 0.0)
+    return dict(sc, duration=max(float(sc["duration"]), t0 + h))
+
+
+#: Display unit and factor of a loop's controlled signal in failure texts (cylinder, motor).
+SIGNAL_DISPLAY = {"x_p": ("mm", 1e3), "v_p": ("mm/s", 1e3), "F_L": ("kN", 1e-3), "p_L": ("bar", 1e-5)}
+MOTOR_DISPLAY = {"x_p": ("deg", 180.0 / np.pi), "v_p": ("rpm", 30.0 / np.pi)}
+
+
+def judge(metrics, sc, label, specs, horizon, where, plant) -> list[Failure]:
+    """:func:`servo_design.verdict.run_failures` with the loop signal's display unit."""
+    sig = specs.controlled
+    unit = (MOTOR_DISPLAY.get(sig) if plant.is_motor else None) or SIGNAL_DISPLAY.get(sig, ("", 1.0))
+    return run_failures(metrics, sc, label, specs, horizon, where, unit)
+
+
+def sensor_floor(sensor, signal: str) -> float:
+    """Smallest significant oscillation of ``signal`` [SI]: 3 x its noise std plus its resolution."""
+    s = sensor[0] if isinstance(sensor, tuple) else sensor
+    if s is None:
+        return 0.0
+    noise = float((getattr(s, "noise_std", None) or {}).get(signal, 0.0))
+    quant = float((getattr(s, "quantization", None) or {}).get(signal, 0.0))
+    return 3.0 * noise + quant
+
+
+def verify_midpoints(plant, fine, grid_shape, controllers, scheduled, scenarios, specs_obj, sensor, points,
+                     warnings, prog) -> list[MidpointRun]:
+    """The scheduled controllers on the nonlinear plant at the refined grid's new points (midpoints).
+
+    ``fine``: the grid refined to the midpoints (:func:`servo_design.stages.refined_grid`);
+    grid point ``(i, j)`` sits at ``(2i, 2j)``. Every scenario runs as at the grid points, for the
+    longest horizon of the neighbouring grid points; each failure is a "schedule" failure of
+    every neighbour (:func:`servo_design.verdict.neighbours`).
+    """
+    from .points import point_label
+    if fine is None:
+        return []
+    out: list[MidpointRun] = []
+    ops = fine.ops
+    n1, n2 = np.shape(ops.x_p)[:2]
+    by_ij = {p.grid_index: p for p in points}
+    mids = [(a, b) for a in range(n1) for b in range(n2) if a % 2 or b % 2]
+    load_axis = "p_L"
+    for a, b in mids:
+        nb = neighbours((a, b), grid_shape)
+        q = PointEntry(index=-1, grid_index=(a, b), x_p=float(ops.x_p[a, b]), p_L=float(ops.p_L[a, b]),
+                       p_A=float(ops.p_A[a, b]), p_B=float(ops.p_B[a, b]), x_v=float(ops.x_v[a, b]),
+                       F_ext=float(ops.F_ext[a, b]), natural_frequency_hz=float("nan"), damping_ratio=float("nan"),
+                       poles=np.zeros(0), valve_coefficients={})
+        where = point_label(q, load_axis, plant).split(": ", 1)[-1]
+        for c in controllers:
+            ctrl = scheduled.get(c)
+            if ctrl is None:
+                continue
+            ts = [linear_settling(by_ij[ij], c) for ij in nb if ij in by_ij]
+            lin_ts = None if any(v is None for v in ts) or not ts else max(ts)
+            for sc in scenarios:
+                h = run_horizon(specs_obj, lin_ts, sc)
+                label = scenario_label(sc, plant.is_motor)
+                try:
+                    tr = simulate_point(plant, ctrl, with_horizon(sc, h), q, None, c, sensor=sensor,
+                                        signal=specs_obj.controlled, horizon=h)
+                    fails = judge(tr.metrics, sc, label, specs_obj, h, f"schedule: nonlinear at {where},", plant)
+                    metrics = tr.metrics
+                except Exception as exc:
+                    fails = [Failure("schedule", f"schedule: nonlinear at {where}, {label}: the run failed "
+                                                 f"({type(exc).__name__}: {exc})")]
+                    metrics = {"solver_failed": True}
+                out.append(MidpointRun((a, b), [by_ij[ij].index for ij in nb if ij in by_ij], q.x_p, q.p_L,
+                                       q.F_ext, c, sc.get("type", "?"), label, metrics,
+                                       [f.as_dict() for f in fails]))
+                prog.advance()
+    return out
 
 
 def short_list(idx, n=12):
@@ -87,15 +196,18 @@ def trace_warnings(verification: list[VerificationRun]) -> list[str]:
 
 
 def simulate_point(plant, controller, scenario: dict, p: PointEntry, loop: LoopData | None, method,
-              sensor=None, signal: str = "x_p") -> ScenarioTrace:
+                   sensor=None, signal: str = "x_p", horizon: float | None = None) -> ScenarioTrace:
+    """One nonlinear run of a config scenario at point ``p``, ``horizon`` [s] after its event
+    (default: the linear prediction's length, else 0.3 s), with :func:`servo_design.verdict.trace_checks`."""
     from .sim.closed_loop import simulate
-    sc = scenario_for(scenario, p, plant, float(loop.step_t[-1]) if loop is not None else 0.3, signal)
+    h = horizon if horizon is not None else (float(loop.step_t[-1]) if loop is not None else 0.3)
+    sc = scenario_for(scenario, p, plant, h, signal)
     sens, seed = sensor if sensor is not None else (None, 0)
     r = simulate(plant, controller, sc, sensor=sens, seed=seed)
-    return trace_from(r, scenario, p, loop, method)
+    return trace_from(r, scenario, p, loop, method, floor=sensor_floor(sens, signal))
 
 
-def trace_from(r, scenario, p, loop, method) -> ScenarioTrace:
+def trace_from(r, scenario, p, loop, method, floor: float = 0.0) -> ScenarioTrace:
     t = np.asarray(r.t)
     x = np.asarray(r.x)
     lin = None
@@ -112,6 +224,12 @@ def trace_from(r, scenario, p, loop, method) -> ScenarioTrace:
         lin = y[0] + df * np.interp(t - t_step, loop.step_t, loop.force_step_y, left=0.0,
                                     right=loop.force_step_y[-1])
     m = {k: jsonable(v) for k, v in r.metrics().items()}
+    size = (step[2] - step[1]) if step is not None else None
+    m.update(trace_checks(t, y, np.asarray(r.r), getattr(r, "F_ext", None), step_size=size,
+                          load_step=scenario.get("type") == "load_step", floor=floor))
+    if step is not None or scenario.get("type") == "load_step":
+        t_ev = float(step[0]) if step is not None else float(info.get("scenario", {}).get("t_step", 0.0))
+        m["horizon_s"] = float(t[-1] - t_ev)
     if lin is not None:
         key = "max_deviation_from_linear_m" if sig == "x_p" else "max_deviation_from_linear"
         m[key] = float(np.max(np.abs(y - lin)))

@@ -32,9 +32,10 @@ from .points import point_label, select_detail_points
 from .progress import Progress, StageTimer
 from .results import CONTROLLER_LABELS, DetailPoint, RunResult, dedupe
 from .sim.scenarios import sensor_from_config
-from .stages import (check_between, controller_exports, design_points, gain_tables, point_entries, schedule_design,
-                     trim_and_linearize, grid_axes)
-from .verification import local_checks, short_list, trace_warnings, verify_all
+from .stages import (check_between, controller_exports, design_points, gain_tables, point_entries, refined_grid,
+                     schedule_design, trim_and_linearize, grid_axes)
+from .verdict import CATEGORIES, assemble
+from .verification import local_checks, short_list, trace_warnings, verify_all, verify_midpoints
 
 
 # =============================================================================
@@ -136,6 +137,7 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
 
     prog.stage("Schedule", total=len(controllers))
     schedules, scheduled, between = {}, {}, {}
+    fine = None
     with timer("schedule"):
         for c in controllers:
             schedules[c] = gain_tables(points, c, lin)
@@ -144,7 +146,8 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
             except Exception as exc:
                 warnings.append(f"schedule {c}: could not build the gain schedule ({type(exc).__name__}: {exc})")
             try:
-                between[c] = check_between(lin, designs[c], plant, c, scheduled.get(c))
+                fine = fine if fine is not None else refined_grid(lin, designs[c], plant)
+                between[c] = check_between(lin, designs[c], plant, c, scheduled.get(c), fine=fine)
                 if between[c] and not between[c]["ok"]:
                     warnings.append(f"schedule {CONTROLLER_LABELS.get(c, c)}: interpolation fails specs at "
                                     f"{between[c]['n_failed']} of {between[c]['n_points']} points of the refined "
@@ -178,10 +181,18 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
         runs = verify_all(plant, lin, points, details, controllers, designs, scheduled, scenarios, specs_obj,
                            sensor, warnings, prog)
 
+    n_mid = 0 if fine is None else int(np.prod(np.shape(fine.ops.x_p)[:2])) - n
+    prog.stage("Nonlinear verification between grid points", total=n_mid * len(controllers) * len(scenarios))
+    with timer("nonlinear verification between points"):
+        mids = verify_midpoints(plant, fine, (positions.size, loads.size), controllers, scheduled, scenarios,
+                                specs_obj, sensor, points, warnings, prog)
+
     prog.stage("Local designs, nonlinear step", total=len(points) * len(controllers))
     with timer("local nonlinear checks"):
         local_checks(plant, lin, designs, points, controllers, warnings, prog)
 
+    assemble(points, controllers, runs, mids, between, (positions.size, loads.size),
+             lambda ab: _refined_label(fine, ab, plant))
     warnings += trace_warnings(runs)
     warnings += _spec_warnings(points, controllers)
 
@@ -193,7 +204,7 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
         grid={"positions": positions, "loads": loads}, load_axis=load_axis, specs=spec_table,
         controllers=controllers, points=points, schedules=schedules, between_points=between,
         details=details, curves=curves, warnings=dedupe(warnings), timings=dict(timer.times),
-        scenarios=scenarios, detail_rule=rule, linear_grid=lin, runs=runs,
+        scenarios=scenarios, detail_rule=rule, linear_grid=lin, runs=runs, midpoints=mids,
         controller_exports=controller_exports(designs, scheduled, controllers, specs_obj))
 
 
@@ -236,14 +247,29 @@ def _trim_warnings(lin) -> list[str]:
 
 
 def _spec_warnings(points, controllers) -> list[str]:
+    """Per controller and failure category: how many points fail it, and which."""
     out = []
     for c in controllers:
-        fails = [p for p in points if c in p.designs and not p.designs[c].meets_specs]
-        if fails:
-            specs = sorted({s for p in fails for s in p.designs[c].failed_keys})
-            out.append(f"specs failed: {CONTROLLER_LABELS.get(c, c)} misses {', '.join(specs).replace('_', ' ')} at "
-                       f"{len(fails)} of {len(points)} points (indices {short_list([p.index for p in fails])})")
+        lab = CONTROLLER_LABELS.get(c, c)
+        for cat in CATEGORIES:
+            fails = [p for p in points if c in p.designs
+                     and any(f["category"] == cat for f in p.designs[c].failures)]
+            if fails:
+                texts = [f["text"] for p in fails for f in p.designs[c].failures if f["category"] == cat]
+                out.append(f"specs failed ({cat}): {lab} fails at {len(fails)} of {len(points)} points (indices "
+                           f"{short_list([p.index for p in fails])}), e.g. {texts[0]}")
     return out
+
+
+def _refined_label(fine, ab, plant) -> str:
+    """The operating point of refined-grid index ``ab`` ("x_p = 150.0 mm, p_L = -12.5 bar")."""
+    if fine is None:
+        return f"refined point {tuple(ab)}"
+    a, b = ab
+    pl = float(fine.ops.p_L[a, b]) / 1e5
+    if plant.is_motor:
+        return f"p_L = {pl:.1f} bar"
+    return f"x_p = {float(fine.ops.x_p[a, b]) * 1e3:.1f} mm, p_L = {pl:.1f} bar"
 
 
 # =============================================================================

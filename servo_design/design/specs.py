@@ -43,6 +43,13 @@ class DesignSpecs:
         |u_v| limit [-].
     sample_time : float
         Controller sample time [s].
+    steady_state_error : float
+        Largest error at the end of a nonlinear step [fraction of the step] (servo_design.verdict).
+    load_step_deviation : float or None
+        Largest peak deviation of the controlled signal after a nonlinear load step [SI unit of
+        the signal] (None: no demand).
+    load_step_recovery : float or None
+        Longest recovery time after a nonlinear load step [s] (None: ``settling_time``).
     """
 
     loop: str = "position"
@@ -56,6 +63,9 @@ class DesignSpecs:
     sensitivity_peak: float = 2.0
     valve_command_limit: float = 1.0
     sample_time: float = 1e-3
+    steady_state_error: float = 0.02
+    load_step_deviation: float | None = None
+    load_step_recovery: float | None = None
 
     def __post_init__(self):
         if self.loop not in LOOPS:
@@ -72,7 +82,11 @@ class DesignSpecs:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
                 raise ValueError(f"DesignSpecs.{name} = {v!r}: expected a number in [{lo:g}, {hi:g}]")
-        for name in ("bandwidth", "crossover", "settling_time", "sample_time"):
+        if not (isinstance(self.steady_state_error, (int, float)) and 0.0 <= self.steady_state_error <= 1.0):
+            raise ValueError(f"DesignSpecs.steady_state_error = {self.steady_state_error!r}: expected a number in "
+                             "[0, 1]")
+        for name in ("bandwidth", "crossover", "settling_time", "sample_time", "load_step_deviation",
+                     "load_step_recovery"):
             v = getattr(self, name)
             if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"DesignSpecs.{name} = {v!r}: expected a positive number or None")
