@@ -303,6 +303,53 @@ class RunResult:
         }
 
 
+#: SI unit of the loop signals a gain acts on (a motor: shaft angle and speed).
+_SIGNAL_UNITS = {"x_p": "m", "v_p": "m/s", "p_A": "Pa", "p_B": "Pa", "p_L": "Pa", "F_L": "N", "x_v": "-", "v_v": "1/s"}
+_MOTOR_UNITS = {"x_p": "rad", "v_p": "rad/s"}
+#: Units of tuning knobs that have one (the rest are dimensionless).
+_KNOB_UNITS = {"w_hp": "rad/s"}
+
+
+def _per(unit: str, extra: str = "") -> str:
+    """``1/unit`` (times ``extra``), bracketed when ``unit`` is compound."""
+    u = f"({unit})" if "/" in unit or " " in unit else unit
+    if extra:
+        return f"1/({unit} {extra})"
+    return "-" if unit == "-" else (f"s" if unit == "1/s" else f"1/{u}")
+
+
+def is_tuning_knob(name: str) -> bool:
+    """True for a design knob (set-point weight, weight scales, ...), not a gain of the law
+    (:data:`servo_design.design.schedule.TUNING_KNOBS`)."""
+    from .design.schedule import TUNING_KNOBS
+    return name in TUNING_KNOBS
+
+
+def gain_unit(name: str, controlled: str = "x_p", motor: bool = False) -> str:
+    """SI unit of a gain or tuning knob from its name; the valve command u_v is dimensionless.
+
+    PID gains act on the error of the controlled signal (position: Kp [1/m], Ki [1/(m s)],
+    Kd [s/m], Tf [s]); ``K_<signal>`` is 1/(unit of the signal); ``K_i`` like Ki and ``k_r``
+    like Kp; the pressure feedback ``K_pL`` [1/Pa]; tuning knobs are dimensionless except the
+    high-pass corner ``w_hp`` [rad/s].
+    """
+    units = {**_SIGNAL_UNITS, **(_MOTOR_UNITS if motor else {})}
+    su = units.get(controlled, "SI")
+    if is_tuning_knob(name):
+        return _KNOB_UNITS.get(name, "-")
+    if name in ("Kp", "k_r"):
+        return _per(su)
+    if name in ("Ki", "K_i"):
+        return _per(su, "s")
+    if name == "Kd":
+        return f"s/{su}" if "/" not in su else f"s/({su})"
+    if name == "Tf":
+        return "s"
+    if name.startswith("K_") and name[2:] in units:
+        return _per(units[name[2:]])
+    return "SI"
+
+
 def _achieved(d: DesignEntry, key: str):
     """Achieved value of a spec; margins and bandwidth are the worse of the continuous and sampled loop."""
     sm = d.sampled or {}

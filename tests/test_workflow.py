@@ -132,7 +132,16 @@ def test_gains_csv_matches_results_json(done):
     assert rows
     for r in rows:
         p = doc["operating_points"][int(r["index"])]
-        assert float(r["value"]) == pytest.approx(p["designs"][r["controller"]]["gains"][r["gain"]], rel=1e-12)
+        assert float(r["value"]) == pytest.approx(p["designs"][r["controller"]]["gains"][r["name"]], rel=1e-12)
+    # units of a position PID acting on the error in m, u_v dimensionless; knobs apart from gains
+    want = {"Kp": ("gain", "1/m"), "Ki": ("gain", "1/(m s)"), "Kd": ("gain", "s/m"), "Tf": ("gain", "s"),
+            "b": ("tuning", "-"), "c": ("tuning", "-")}
+    seen = {r["name"]: (r["kind"], r["unit"]) for r in rows}
+    for name, ku in want.items():
+        assert seen[name] == ku, name
+    assert all(r["unit"] not in ("", "SI") for r in rows), {r["name"]: r["unit"] for r in rows}
+    kinds = [r["kind"] for r in rows if r["index"] == "0"]
+    assert kinds == sorted(kinds)           # the gains of the law first, then the tuning knobs
 
 
 def test_loop_data_is_consistent(done):

@@ -12,7 +12,7 @@ from typing import Sequence
 import numpy as np
 
 from ..progress import StageTimer
-from ..results import RunResult, dedupe, sanitize
+from ..results import RunResult, dedupe, gain_unit, is_tuning_knob, sanitize
 
 
 OUTPUT_FILES = ("results.json", "linear_models.npz", "linear_models.mat", "gains.csv")
@@ -133,12 +133,26 @@ def _write_gains_csv(result: RunResult, path: Path) -> None:
     with open(path, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         load_col = "p_L_Pa" if result.load_axis == "p_L" else "F_ext_N"
-        w.writerow(["controller", "index", "i", "j", "x_p_m", load_col, "gain", "value"])
+        w.writerow(["controller", "index", "i", "j", "x_p_m", load_col, "kind", "name", "value", "unit"])
+        signal = _controlled(result)
         for c in result.controllers:
             for p in result.points:
                 d = p.designs.get(c)
                 if d is None:
                     continue
                 load = p.p_L if result.load_axis == "p_L" else p.F_ext
-                for k, v in d.gains.items():
-                    w.writerow([c, p.index, p.grid_index[0], p.grid_index[1], repr(p.x_p), repr(load), k, repr(v)])
+                # the gains of the law first, then the design's tuning knobs
+                for k in sorted(d.gains, key=is_tuning_knob):
+                    w.writerow([c, p.index, p.grid_index[0], p.grid_index[1], repr(p.x_p), repr(load),
+                                "tuning" if is_tuning_knob(k) else "gain", k, repr(d.gains[k]),
+                                gain_unit(k, signal, result.is_motor)])
+
+
+def _controlled(result: RunResult) -> str:
+    """The loop's controlled signal (from the resolved design parameters)."""
+    from ..config import LOOP_SIGNALS
+    loop = ((result.parameters or {}).get("design") or {}).get("loop", "position")
+    measured = ((result.parameters or {}).get("design") or {}).get("measured") or []
+    if loop == "force" and "F_L" not in measured and "p_L" in measured:
+        return "p_L"
+    return LOOP_SIGNALS.get(loop, "x_p")

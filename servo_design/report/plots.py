@@ -501,28 +501,10 @@ def constant_gains(tab: dict) -> dict[str, float]:
     return {n: float(np.asarray(v, float).flat[0]) for n, v in tab.items() if _constant(v)}
 
 
-_STATE_UNITS = {"x_p": "m", "v_p": "m/s", "p_A": "Pa", "p_B": "Pa", "p_L": "Pa", "x_v": "-", "v_v": "1/s"}
-
-
 def _gain_unit(name: str) -> str:
-    """SI unit of a gain from its name; the valve command u_v is dimensionless.
-
-    PID gains act on the position error: Kp [1/m], Ki [1/(m s)], Kd [s/m], Tf [s].
-    State-feedback gains ``K_<state>`` are [1/(unit of the state)], ``K_i`` [1/(m s)].
-    """
-    n = name.lower()
-    if n in ("kp", "k_p"):
-        return "1/m"
-    if n in ("ki", "k_i"):
-        return "1/(m s)"
-    if n in ("kd", "k_d"):
-        return "s/m"
-    if n in ("tf", "t_f", "tau"):
-        return "s"
-    if name.startswith("K_") and name[2:] in _STATE_UNITS:
-        u = _STATE_UNITS[name[2:]]
-        return "-" if u == "-" else ("s" if u == "1/s" else f"1/({u})" if "/" in u else f"1/{u}")
-    return "SI"
+    """SI unit of a gain (:func:`servo_design.results.gain_unit`, position loop)."""
+    from ..results import gain_unit
+    return gain_unit(name)
 
 
 # ---------------------------------------------------------------------------
