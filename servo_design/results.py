@@ -50,6 +50,11 @@ class DesignEntry:
         """Spec keys (phase_margin, gain_margin, bandwidth, ...) of :attr:`failed_specs`."""
         return failed_keys(self.failed_specs)
 
+    @property
+    def failed_categories(self) -> list[str]:
+        """The categories (linear, sampled, nonlinear, robustness, schedule) of :attr:`failures`."""
+        return unique([f["category"] for f in self.failures]) or (["linear"] if self.failed_specs else [])
+
 
 @dataclass
 class PointEntry:

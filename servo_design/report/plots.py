@@ -24,6 +24,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
+from ..results import loop_keys  # noqa: E402
 
 DPI = 150            # pixels per inch of the PNGs, for print (report.css: image-resolution)
 WIDTH = 186 / 25.4   # figure width [in]: the text width of the A4 page (210 mm - 2 x 12 mm margins)
@@ -342,6 +343,7 @@ def _map(ax, result, Z, label, cmap="viridis", fail=None, fmt="{:.3g}"):
 # summary
 # ---------------------------------------------------------------------------
 def fig_pass_fail(result):
+    """Per controller: the grid points passing the whole verdict (green), the number of failed items."""
     nc = max(len(result.controllers), 1)
     x, y, xl, yl = _axes_info(result)
     nx, nl = result.shape
@@ -446,7 +448,7 @@ def fig_design_maps(result):
     for r, c in enumerate(result.controllers):
         for k, (key, lab, fn, fmt) in enumerate(_DESIGN_COLS):
             Z = _grid_values(result, lambda p: fn(p.designs[c]) if c in p.designs else None)
-            fail = _grid_values(result, lambda p: float(key in p.designs[c].failed_keys) if c in p.designs
+            fail = _grid_values(result, lambda p: float(key in loop_keys(p.designs[c])) if c in p.designs
                                 else 0.0) > 0
             _map(axs[r, k], result, Z, lab, fail=fail, fmt=fmt)
             axs[r, k].set_title(f"{clabel(c)}: {lab.split(' [')[0]}")

@@ -26,6 +26,7 @@ def _env() -> jinja2.Environment:
                              autoescape=jinja2.select_autoescape(["html", "j2", "html.j2"], default=True),
                              undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
     env.filters["num"] = fmt_num
+    env.filters["vs"] = fmt_vs
     env.filters["clabel"] = lambda c: CONTROLLER_LABELS.get(c, c)
     env.filters["abbr"] = lambda keys: " ".join(SPEC_ABBR.get(k, k) for k in keys)
     return env
@@ -54,6 +55,22 @@ def fmt_num(v: Any, digits: int = 3, unit: str = "") -> str:
     return f"{s} {unit}".strip()
 
 
+def fmt_vs(v: Any, limit: Any, digits: int = 3) -> str:
+    """A value shown beside its limit with the digits that tell the two apart (never rounded onto it:
+    59.96 against 60 reads "59.96", 0.3041 against 0.3 "0.304"); :func:`fmt_num` otherwise."""
+    try:
+        f, g = float(v), float(limit)
+    except (TypeError, ValueError):
+        return fmt_num(v, digits)
+    if not (math.isfinite(f) and math.isfinite(g)) or f == g:
+        return fmt_num(v, digits)
+    from ..design.specs import shown
+    text = fmt_num(f, digits)
+    if text == fmt_num(g, digits) or fmt_num(g, digits) == text.split()[0]:
+        return shown(f, "", g).split(" ")[0]
+    return text
+
+
 def _scaled(m: dict, key: str, factor: float, digits: int = 3) -> str:
     v = m.get(key)
     if v is None or isinstance(v, bool):
@@ -78,6 +95,17 @@ def error_units(signal: str = "x_p", motor: bool = False):
     return table.get(signal, (("SI", 1.0), ("SI", 1.0)))
 
 
+def _settling(m: dict) -> str:
+    """Settling time [ms]; a step that has not settled by the end of its run reads so (it fails), not n/a."""
+    ts = m.get("settling_time_s")
+    ov = m.get("overshoot_pct")
+    if (ts is None or (isinstance(ts, float) and math.isnan(ts))) and isinstance(ov, (int, float)) \
+            and math.isfinite(ov):
+        h = m.get("horizon_s")
+        return f"not settled in {h * 1e3:.0f}" if isinstance(h, (int, float)) else "not settled"
+    return _scaled(m, "settling_time_s", 1e3)
+
+
 def metric_cells(m: dict, signal: str = "x_p", motor: bool = False) -> dict[str, str]:
     """Nonlinear-run metrics (SI) as display strings in engineering units (errors in the loop's signal)."""
     (_, f_fin), (_, f_max) = error_units(signal, motor)
@@ -90,7 +118,7 @@ def metric_cells(m: dict, signal: str = "x_p", motor: bool = False) -> dict[str,
     def rng(a, b):
         return f"{_scaled(m, a, 1e-5)} … {_scaled(m, b, 1e-5)}"
     return {"rise_ms": _scaled(m, "rise_time_s", 1e3), "overshoot_pct": _scaled(m, "overshoot_pct", 1.0, 2),
-            "settling_ms": _scaled(m, "settling_time_s", 1e3), "error_um": _scaled(m, "steady_state_error", f_fin),
+            "settling_ms": _settling(m), "error_um": _scaled(m, "steady_state_error", f_fin),
             "tracking_max_mm": _scaled(m, "tracking_max", f_max),
             "deviation_mm": _scaled(m, "max_deviation_from_linear_m" if "max_deviation_from_linear_m" in m
                                     else "max_deviation_from_linear", f_max),
@@ -110,11 +138,14 @@ def build_context(result, figures) -> dict[str, Any]:
     load_unit = ("bar", 1e-5) if result.load_axis == "p_L" else ("kN", 1e-3)
     details = []
     motor = bool(getattr(result, "is_motor", False))
+    judged = {(v.point, v.controller, v.label): [f["text"] for f in v.failures] for v in result.verification_runs}
     for d in result.details:
         p = result.points[d.index]
         details.append({"index": d.index, "label": d.label, "figures": by_point.get(d.index, []),
                         "designs": p.designs, "point": p,
                         "traces": [{"controller": t.controller, "label": t.label,
+                                    "failures": [x.split(": ", 1)[-1] for x in
+                                                 judged.get((d.index, t.controller, t.label), [])],
                                     **metric_cells(t.metrics, getattr(t, "signal", "x_p"), motor)}
                                    for t in d.traces],
                         "error_units": error_units(getattr(d.traces[0], "signal", "x_p") if d.traces else "x_p",
@@ -125,6 +156,8 @@ def build_context(result, figures) -> dict[str, Any]:
     return {
         "r": result,
         "summary": result.summary(),
+        "categories": [("linear", "Linear loop"), ("sampled", "Sampled loop"), ("nonlinear", "Nonlinear runs"),
+                       ("robustness", "Robustness"), ("schedule", "Schedule between grid points")],
         "fig": secs,
         "details": details,
         "param_groups": groups,
