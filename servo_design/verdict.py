@@ -182,8 +182,10 @@ def trace_checks(t, y, r, force=None, step_size: float | None = None, load_step:
         return out
     c = h2 - float(np.mean(h2))
     crossings = int(np.count_nonzero(np.diff(np.signbit(c)) != 0))
-    span = float(t[-1] - t[km])
-    out["oscillation_hz"] = crossings / (2.0 * span) if span > 0 else float("nan")
+    # frequency from the crossings of the mean over the whole tail: first to last, half a period apart
+    k = np.flatnonzero(np.diff(np.signbit(e[k0:] - float(np.mean(h2)))) != 0)
+    if k.size >= 2 and t[k0 + k[-1]] > t[k0 + k[0]]:
+        out["oscillation_hz"] = (k.size - 1) / (2.0 * float(t[k0 + k[-1]] - t[k0 + k[0]]))
     grows = a2 > sig and a2 >= DIVERGENCE_GROWTH * a1
     drifts = abs(float(np.mean(h2))) - abs(float(np.mean(h1))) > sig
     out["diverged"] = bool(grows or drifts)
