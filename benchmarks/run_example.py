@@ -64,7 +64,30 @@ def main(argv=None) -> int:
             print(f"  {name:30s} {v:7.2f} s  ({100 * v / total:4.1f} %)")
         print(f"  {'total run':30s} {total:7.2f} s = {total / BUDGET_S:.2f} x the {BUDGET_S:.0f} s budget; "
               f"{1e3 * total / n_pts:.0f} ms per grid point")
+        print_verification_share(res, total)
     return 0
+
+
+#: The full-grid nonlinear verification and the robustness corners together may add this share of the rest.
+VERIFICATION_BUDGET = 0.30
+
+
+def print_verification_share(res, total: float) -> None:
+    """The nonlinear verification (grid points and midpoints) and robustness stages against the rest of the run.
+
+    "Adds" is measured against the run without them: their time over (total - their time). The
+    number of nonlinear runs and the simulated time per wall second show what the stage does.
+    """
+    keys = [k for k in res.timings if k.startswith("nonlinear verification") or "robust" in k]
+    t_v = sum(res.timings[k] for k in keys)
+    rest = max(total - t_v, 1e-9)
+    runs = list(res.verification_runs) + list(getattr(res, "midpoints", []) or [])
+    sim_s = sum(float(r.metrics.get("horizon_s") or 0.0) for r in runs)
+    print(f"  verification + robustness ({', '.join(keys)}): {t_v:.2f} s for {len(runs)} nonlinear runs "
+          f"({len(res.verification_runs)} at grid points, {len(runs) - len(res.verification_runs)} between them; "
+          f">= {sim_s:.1f} s simulated, {sim_s / max(t_v, 1e-9):.0f}x real time)")
+    print(f"  adds {100 * t_v / rest:.1f} % to the rest of the run ({rest:.2f} s); budget "
+          f"{100 * VERIFICATION_BUDGET:.0f} % -> ratio {t_v / rest / VERIFICATION_BUDGET:.2f} of the budget")
 
 
 if __name__ == "__main__":

@@ -63,6 +63,82 @@ def test_example_runs_to_a_complete_report(name, tmp_path, capsys):
     for heading in ("Summary", "System description", "Maps over the operating grid", "Warnings"):
         assert heading in text
     _check_export(out, doc)
+    _check_verdict(doc)
+
+
+STEP_TYPES = ("step", "velocity_step", "speed_step", "force_step", "pressure_step")
+FLAGS = ("cavitation", "end_stop_contact", "solver_failed", "diverged", "limit_cycle")
+
+
+def _judged_ok(m, sc, specs):
+    """Issue 14 acceptance, re-judged here from the raw metrics of a run (the simulator's step metrics and
+    trace figures) with the config's specs: True when the run meets every spec."""
+    if any(m.get(f) for f in FLAGS if not (f == "end_stop_contact" and sc["type"] == "end_stop")):
+        return False
+    if sc["type"] in STEP_TYPES:
+        ts, spec_ts = m.get("settling_time_s"), specs["settling_time"]
+        if not (m["overshoot_pct"] <= 100 * specs["overshoot"]):
+            return False
+        if spec_ts is not None and not (ts is not None and ts <= spec_ts):
+            return False
+        if not (abs(m["steady_state_error"]) <= specs["steady_state_error"] * abs(sc["size"])):
+            return False
+        # long enough to judge settling: at least 3 x the spec (or the 5 s cap)
+        if spec_ts is not None and not m["horizon_s"] >= min(3 * spec_ts, 5.0) - 1e-9:
+            return False
+    if sc["type"] == "load_step":
+        lim = specs["load_step_recovery"] if specs["load_step_recovery"] is not None else specs["settling_time"]
+        rec = m.get("load_recovery_time_s")
+        if lim is not None and not (rec is not None and rec <= lim):
+            return False
+        dev = specs["load_step_deviation"]
+        if dev is not None and not m["load_peak_deviation"] <= dev:
+            return False
+    return True
+
+
+def _check_verdict(doc):
+    """meets_specs implies that every nonlinear scenario meets every spec at that point, and at the
+    midpoints next to it; all_specs_met and the summary agree with the points."""
+    specs = doc["parameters"]["design"]["specs"]
+    scenarios = doc["parameters"]["verification"]["scenarios"]
+    runs: dict = {}
+    for v in doc["verification"]:
+        runs.setdefault((v["point"], v["controller"]), []).append(v)
+    mids: dict = {}
+    for m in doc["midpoints"]:
+        for i in m["neighbours"]:
+            mids.setdefault((i, m["controller"]), []).append(m)
+    n_pass: dict = {}
+    for p in doc["operating_points"]:
+        for c, d in p["designs"].items():
+            rs = runs.get((p["index"], c), [])
+            assert [v["label"] for v in rs] == [x["label"] for x in d["nonlinear_verdict"]]
+            assert len(rs) == len(scenarios)
+            assert d["meets_specs"] == (not d["failed_specs"]) == (not d["failures"])
+            for v, sc in zip(rs, scenarios):
+                # the tool's verdict of each run is the independent re-judgement
+                assert v["met"] == _judged_ok(v["metrics"], sc, specs), (p["index"], c, v["label"], v["failures"])
+            if d["meets_specs"]:
+                n_pass[c] = n_pass.get(c, 0) + 1
+                assert all(v["met"] for v in rs)
+                for m in mids.get((p["index"], c), []):
+                    sc = next(x for x in scenarios if x["type"] == m["scenario"])
+                    assert m["met"] and _judged_ok(m["metrics"], sc, specs)
+    assert doc["all_specs_met"] == all(d["meets_specs"] for p in doc["operating_points"]
+                                       for d in p["designs"].values())
+    for row in doc["summary"]:
+        assert row["n_pass"] == n_pass.get(row["controller"], 0)
+        failing = sum(not p["designs"][row["controller"]]["meets_specs"] for p in doc["operating_points"])
+        assert max(k["count"] for k in row["categories"].values()) <= failing
+    # the midpoints of the refined grid: every new point, every controller with a schedule, every scenario
+    n1, n2 = doc["grid"]["shape"]
+    new = (2 * n1 - 1) * (2 * n2 - 1) - n1 * n2 if n2 > 1 else n1 - 1
+    if doc["midpoints"]:
+        n_c = len({m["controller"] for m in doc["midpoints"]})
+        assert len(doc["midpoints"]) == new * n_c * len(scenarios)
+    if doc["name"] == "industrial-63-36":
+        assert new == 30 and doc["midpoints"]
 
 
 def _sampled_loop(lin, ctrl, c, i, j):
