@@ -106,9 +106,14 @@ def _check_verdict(doc):
     for v in doc["verification"]:
         runs.setdefault((v["point"], v["controller"]), []).append(v)
     mids: dict = {}
-    for m in doc["midpoints"]:
-        for i in m["neighbours"]:
-            mids.setdefault((i, m["controller"]), []).append(m)
+    by_mid: dict = {}
+    for m in doc["midpoints"]:      # each midpoint's runs come in the order of the scenarios
+        by_mid.setdefault((tuple(m["refined_index"]), m["controller"]), []).append(m)
+    for group in by_mid.values():
+        assert len(group) == len(scenarios)
+        for m, sc in zip(group, scenarios):
+            for i in m["neighbours"]:
+                mids.setdefault((i, m["controller"]), []).append((m, sc))
     n_pass: dict = {}
     for p in doc["operating_points"]:
         for c, d in p["designs"].items():
@@ -122,9 +127,8 @@ def _check_verdict(doc):
             if d["meets_specs"]:
                 n_pass[c] = n_pass.get(c, 0) + 1
                 assert all(v["met"] for v in rs)
-                for m in mids.get((p["index"], c), []):
-                    sc = next(x for x in scenarios if x["type"] == m["scenario"])
-                    assert m["met"] and _judged_ok(m["metrics"], sc, specs)
+                for m, sc in mids.get((p["index"], c), []):
+                    assert m["met"] and _judged_ok(m["metrics"], sc, specs), (p["index"], c, m["failures"])
     assert doc["all_specs_met"] == all(d["meets_specs"] for p in doc["operating_points"]
                                        for d in p["designs"].values())
     for row in doc["summary"]:
