@@ -320,7 +320,7 @@ def _per(unit: str, extra: str = "") -> str:
     u = f"({unit})" if "/" in unit or " " in unit else unit
     if extra:
         return f"1/({unit} {extra})"
-    return "-" if unit == "-" else (f"s" if unit == "1/s" else f"1/{u}")
+    return "-" if unit == "-" else ("s" if unit == "1/s" else f"1/{u}")
 
 
 def is_tuning_knob(name: str) -> bool:

@@ -3,12 +3,13 @@ point on the compiled simulator, the local designs' own step, and the warnings t
 """
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
 
 from .analysis.loops import design_at, quiet_loop, step_horizon
-from .config import MAX_SIM_SAMPLES, MAX_STEP_HORIZON_S
+from .config import DEFAULT_SCENARIO_S, MAX_SIM_SAMPLES, MAX_STEP_HORIZON_S
 from .results import (CONTROLLER_LABELS, LoopData, MidpointRun, PointEntry, ScenarioTrace, VerificationRun,
                       num_or_none, unique)
 from .verdict import Failure, neighbours, required_horizon, run_failures, trace_checks
@@ -46,8 +47,8 @@ def verify_all(plant, lin, points, details, controllers, designs, scheduled, sce
             for sc in scenarios:
                 h = run_horizon(specs_obj, lin_ts, sc)
                 try:
-                    tr = simulate_point(plant, ctrl, with_horizon(sc, h), p, loop, c, sensor=sensor,
-                                        signal=specs_obj.controlled, horizon=h)
+                    tr = simulate_point(plant, ctrl, with_horizon(sc, h, specs_obj.sample_time), p, loop, c,
+                                        sensor=sensor, signal=specs_obj.controlled, horizon=h)
                     fails = judge(tr.metrics, sc, tr.label, specs_obj, h, "nonlinear", plant)
                     runs.append(VerificationRun(p.index, c, tr.scenario, tr.label, tr.metrics, tr.signal,
                                                 failures=[f.as_dict() for f in fails]))
@@ -80,12 +81,25 @@ def run_horizon(specs, linear_ts: float | None, sc: dict) -> float:
     return required_horizon(specs, linear_ts, own, cap)
 
 
-def with_horizon(sc: dict, h: float) -> dict:
-    """The scenario lengthened to last ``h`` after its event (a chirp keeps its duration: it sets the sweep)."""
-    if "duration" not in sc or sc["type"] == "chirp":
+def with_horizon(sc: dict, h: float, sample_time: float | None = None) -> dict:
+    """The scenario lengthened to last ``h`` after its event (a chirp keeps its duration: it sets the sweep).
+
+    A step or load step without ``duration`` gets its length from ``h`` in
+    :func:`servo_design.sim.scenarios.scenario_kwargs`; a sine, hold or end stop without one runs
+    for ``h`` instead of the default DEFAULT_SCENARIO_S if that is longer, within MAX_SIM_SAMPLES
+    samples of ``sample_time``. A ramp without one keeps DEFAULT_SCENARIO_S (the config warns when
+    that cuts it short and asks for a duration).
+    """
+    typ = sc["type"]
+    if typ == "chirp":
         return sc
-    t0 = float(sc.get("time", 0.1 * h if sc["type"] == "load_step" else 0.0) or 0.0)
-    return dict(sc, duration=max(float(sc["duration"]), t0 + h))
+    t0 = float(sc.get("time", 0.1 * h if typ == "load_step" else 0.0) or 0.0)
+    if "duration" in sc:
+        return dict(sc, duration=max(float(sc["duration"]), t0 + h))
+    if typ in ("sine", "hold", "end_stop"):
+        cap = MAX_SIM_SAMPLES * sample_time if sample_time else math.inf
+        return dict(sc, duration=min(max(DEFAULT_SCENARIO_S, t0 + h), cap))
+    return sc
 
 
 #: Display unit and factor of a loop's controlled signal in failure texts (cylinder, motor).
@@ -145,8 +159,8 @@ def verify_midpoints(plant, fine, grid_shape, controllers, scheduled, scenarios,
                 h = run_horizon(specs_obj, lin_ts, sc)
                 label = scenario_label(sc, plant.is_motor)
                 try:
-                    tr = simulate_point(plant, ctrl, with_horizon(sc, h), q, None, c, sensor=sensor,
-                                        signal=specs_obj.controlled, horizon=h)
+                    tr = simulate_point(plant, ctrl, with_horizon(sc, h, specs_obj.sample_time), q, None, c,
+                                        sensor=sensor, signal=specs_obj.controlled, horizon=h)
                     fails = judge(tr.metrics, sc, label, specs_obj, h, f"schedule: nonlinear at {where},", plant)
                     metrics = tr.metrics
                 except Exception as exc:
