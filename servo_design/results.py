@@ -43,11 +43,20 @@ class DesignEntry:
     sensitivity_peak: float | None = None
     disk_margin: float | None = None
     robustness: dict[str, Any] | None = None
+    #: Every failed verdict item: {category (servo_design.verdict.CATEGORIES), text, severity}.
+    failures: list[dict[str, Any]] = field(default_factory=list)
+    #: The nonlinear verdict per scenario: [{scenario, label, met, failures (texts)}].
+    scenarios: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def failed_keys(self) -> list[str]:
         """Spec keys (phase_margin, gain_margin, bandwidth, ...) of :attr:`failed_specs`."""
         return failed_keys(self.failed_specs)
+
+    @property
+    def failed_categories(self) -> list[str]:
+        """The categories (linear, sampled, nonlinear, robustness, schedule) of :attr:`failures`."""
+        return unique([f["category"] for f in self.failures]) or (["linear"] if self.failed_specs else [])
 
 
 @dataclass
@@ -142,6 +151,27 @@ class VerificationRun:
     label: str
     metrics: dict[str, Any]
     signal: str = "x_p"
+    failures: list[dict[str, Any]] = field(default_factory=list)   # servo_design.verdict.Failure dicts
+
+
+@dataclass
+class MidpointRun:
+    """A nonlinear run of a scheduled controller at a new point of the refined grid (between grid points).
+
+    ``refined_index``: its (a, b) in the refined grid (grid point (i, j) sits at (2i, 2j));
+    ``neighbours``: the flat indices of the grid points its failures count against.
+    """
+
+    refined_index: tuple[int, int]
+    neighbours: list[int]
+    x_p: float
+    p_L: float
+    F_ext: float
+    controller: str
+    scenario: str
+    label: str
+    metrics: dict[str, Any]
+    failures: list[dict[str, Any]] = field(default_factory=list)
 
 
 @dataclass
@@ -191,6 +221,7 @@ class RunResult:
     linear_grid: Any = field(default=None, repr=False)
     controller_exports: dict[str, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
     runs: list[VerificationRun] = field(default_factory=list)   # every verification run, all grid points
+    midpoints: list[MidpointRun] = field(default_factory=list)  # the runs between grid points
 
     @property
     def verification_runs(self) -> list[VerificationRun]:
@@ -231,13 +262,16 @@ class RunResult:
                 # margins are signed (python-control's convention): the worst is the smallest magnitude
                 mag = (lambda vi: abs(vi[0])) if s["key"] in ("phase_margin", "gain_margin") else None
                 v, i = (min if s["kind"] == "min" else max)(vals, key=mag)
-                # "met" follows the verdict (the same strict rule), not a re-comparison
+                # "met" follows the verdict of the loop these values come from (linear and sampled),
+                # the same strict rule, not a re-comparison; the nonlinear runs have their own rows
                 met = len(vals) == len(entries) and not any(
-                    s["key"] in d.failed_keys or "stability" in d.failed_keys for _, d in entries)
+                    s["key"] in lk or "stability" in lk for lk in (loop_keys(d) for _, d in entries))
                 specs.append({**s, "worst": v, "worst_index": i, "met": met})
             worst = worst_point(entries)
+            from .verdict import category_counts
             rows.append({"controller": c, "label": CONTROLLER_LABELS.get(c, c), "n_points": len(entries),
-                         "n_pass": n_pass, "specs": specs, "worst_index": worst})
+                         "n_pass": n_pass, "specs": specs, "worst_index": worst,
+                         "categories": category_counts([(p.index, d) for p, d in entries])})
         return rows
 
     def to_json(self) -> dict[str, Any]:
@@ -260,15 +294,68 @@ class RunResult:
             "all_specs_met": self.all_specs_met,
             "operating_points": [point_json(p) for p in self.points],
             "summary": [{"controller": r["controller"], "n_points": r["n_points"], "n_pass": r["n_pass"],
-                         "worst_index": r["worst_index"],
+                         "worst_index": r["worst_index"], "categories": r["categories"],
                          "specs": [{"key": s["key"], "worst": s["worst"], "worst_index": s["worst_index"],
                                     "met": s["met"]} for s in r["specs"]]} for r in self.summary()],
             "between_points": self.between_points,
             "verification": [{"point": v.point, "controller": v.controller, "scenario": v.scenario,
-                              "metrics": v.metrics} for v in self.verification_runs],
+                              "label": v.label, "met": not v.failures,
+                              "failures": [f["text"] for f in v.failures], "metrics": v.metrics}
+                             for v in self.verification_runs],
+            "midpoints": [{"refined_index": list(m.refined_index), "neighbours": list(m.neighbours), "x_p": m.x_p,
+                           "p_L": m.p_L, "F_ext": m.F_ext, "controller": m.controller, "scenario": m.scenario,
+                           "label": m.label, "met": not m.failures, "failures": [f["text"] for f in m.failures],
+                           "metrics": m.metrics} for m in self.midpoints],
             "detail_points": [d.index for d in self.details],
             "warnings": list(self.warnings),
         }
+
+
+#: SI unit of the loop signals a gain acts on (a motor: shaft angle and speed).
+_SIGNAL_UNITS = {"x_p": "m", "v_p": "m/s", "p_A": "Pa", "p_B": "Pa", "p_L": "Pa", "F_L": "N", "x_v": "-", "v_v": "1/s"}
+_MOTOR_UNITS = {"x_p": "rad", "v_p": "rad/s"}
+#: Units of tuning knobs that have one (the rest are dimensionless).
+_KNOB_UNITS = {"w_hp": "rad/s"}
+
+
+def _per(unit: str, extra: str = "") -> str:
+    """``1/unit`` (times ``extra``), bracketed when ``unit`` is compound."""
+    u = f"({unit})" if "/" in unit or " " in unit else unit
+    if extra:
+        return f"1/({unit} {extra})"
+    return "-" if unit == "-" else ("s" if unit == "1/s" else f"1/{u}")
+
+
+def is_tuning_knob(name: str) -> bool:
+    """True for a design knob (set-point weight, weight scales, ...), not a gain of the law
+    (:data:`servo_design.design.schedule.TUNING_KNOBS`)."""
+    from .design.schedule import TUNING_KNOBS
+    return name in TUNING_KNOBS
+
+
+def gain_unit(name: str, controlled: str = "x_p", motor: bool = False) -> str:
+    """SI unit of a gain or tuning knob from its name; the valve command u_v is dimensionless.
+
+    PID gains act on the error of the controlled signal (position: Kp [1/m], Ki [1/(m s)],
+    Kd [s/m], Tf [s]); ``K_<signal>`` is 1/(unit of the signal); ``K_i`` like Ki and ``k_r``
+    like Kp; the pressure feedback ``K_pL`` [1/Pa]; tuning knobs are dimensionless except the
+    high-pass corner ``w_hp`` [rad/s].
+    """
+    units = {**_SIGNAL_UNITS, **(_MOTOR_UNITS if motor else {})}
+    su = units.get(controlled, "SI")
+    if is_tuning_knob(name):
+        return _KNOB_UNITS.get(name, "-")
+    if name in ("Kp", "k_r"):
+        return _per(su)
+    if name in ("Ki", "K_i"):
+        return _per(su, "s")
+    if name == "Kd":
+        return f"s/{su}" if "/" not in su else f"s/({su})"
+    if name == "Tf":
+        return "s"
+    if name.startswith("K_") and name[2:] in units:
+        return _per(units[name[2:]])
+    return "SI"
 
 
 def _achieved(d: DesignEntry, key: str):
@@ -324,8 +411,9 @@ def point_json(p: PointEntry) -> dict[str, Any]:
                             "crossings": d.crossings, "sensitivity_peak": d.sensitivity_peak,
                             "disk_margin": d.disk_margin, "robustness": d.robustness,
                             "bandwidth_hz": d.bandwidth_hz, "step": d.step, "sampled": d.sampled,
-                            "nonlinear": d.nonlinear,
-                            "meets_specs": d.meets_specs, "failed_specs": list(d.failed_specs)}
+                            "nonlinear": d.nonlinear, "nonlinear_verdict": list(d.scenarios),
+                            "meets_specs": d.meets_specs, "failed_specs": list(d.failed_specs),
+                            "failures": [{"category": f["category"], "text": f["text"]} for f in d.failures]}
                         for c, d in p.designs.items()}}
 
 
@@ -386,6 +474,13 @@ def unique(seq):
 _FAILED_KEYS = (("phase margin", "phase_margin"), ("gain margin", "gain_margin"), ("bandwidth", "bandwidth"),
                 ("crossover", "crossover"), ("overshoot", "overshoot"), ("settling", "settling_time"),
                 ("sensitivity", "sensitivity_peak"), ("unstable", "stability"))
+
+
+def loop_keys(d: DesignEntry) -> list[str]:
+    """Spec keys failed by the linear and sampled loop of a design (not its nonlinear runs)."""
+    if not d.failures:
+        return failed_keys(d.failed_specs)
+    return failed_keys([f["text"] for f in d.failures if f["category"] in ("linear", "sampled")])
 
 
 def failed_keys(failed: Sequence[str]) -> list[str]:

@@ -24,6 +24,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
+from ..results import loop_keys  # noqa: E402
 
 DPI = 150            # pixels per inch of the PNGs, for print (report.css: image-resolution)
 WIDTH = 186 / 25.4   # figure width [in]: the text width of the A4 page (210 mm - 2 x 12 mm margins)
@@ -342,6 +343,7 @@ def _map(ax, result, Z, label, cmap="viridis", fail=None, fmt="{:.3g}"):
 # summary
 # ---------------------------------------------------------------------------
 def fig_pass_fail(result):
+    """Per controller: the grid points passing the whole verdict (green), the number of failed items."""
     nc = max(len(result.controllers), 1)
     x, y, xl, yl = _axes_info(result)
     nx, nl = result.shape
@@ -446,7 +448,7 @@ def fig_design_maps(result):
     for r, c in enumerate(result.controllers):
         for k, (key, lab, fn, fmt) in enumerate(_DESIGN_COLS):
             Z = _grid_values(result, lambda p: fn(p.designs[c]) if c in p.designs else None)
-            fail = _grid_values(result, lambda p: float(key in p.designs[c].failed_keys) if c in p.designs
+            fail = _grid_values(result, lambda p: float(key in loop_keys(p.designs[c])) if c in p.designs
                                 else 0.0) > 0
             _map(axs[r, k], result, Z, lab, fail=fail, fmt=fmt)
             axs[r, k].set_title(f"{clabel(c)}: {lab.split(' [')[0]}")
@@ -501,28 +503,10 @@ def constant_gains(tab: dict) -> dict[str, float]:
     return {n: float(np.asarray(v, float).flat[0]) for n, v in tab.items() if _constant(v)}
 
 
-_STATE_UNITS = {"x_p": "m", "v_p": "m/s", "p_A": "Pa", "p_B": "Pa", "p_L": "Pa", "x_v": "-", "v_v": "1/s"}
-
-
 def _gain_unit(name: str) -> str:
-    """SI unit of a gain from its name; the valve command u_v is dimensionless.
-
-    PID gains act on the position error: Kp [1/m], Ki [1/(m s)], Kd [s/m], Tf [s].
-    State-feedback gains ``K_<state>`` are [1/(unit of the state)], ``K_i`` [1/(m s)].
-    """
-    n = name.lower()
-    if n in ("kp", "k_p"):
-        return "1/m"
-    if n in ("ki", "k_i"):
-        return "1/(m s)"
-    if n in ("kd", "k_d"):
-        return "s/m"
-    if n in ("tf", "t_f", "tau"):
-        return "s"
-    if name.startswith("K_") and name[2:] in _STATE_UNITS:
-        u = _STATE_UNITS[name[2:]]
-        return "-" if u == "-" else ("s" if u == "1/s" else f"1/({u})" if "/" in u else f"1/{u}")
-    return "SI"
+    """SI unit of a gain (:func:`servo_design.results.gain_unit`, position loop)."""
+    from ..results import gain_unit
+    return gain_unit(name)
 
 
 # ---------------------------------------------------------------------------
