@@ -114,7 +114,7 @@ class Fluid(Component):
                                     "Pa", 5e4, 1.0, 1e6, display="bar")
     #: Factor on E'(p) of every bulk-modulus model: the robustness corners of design.robustness
     #: (servo_design.analysis.robust) set it; not a config key, so not a declared parameter.
-    bulk_modulus_scale: float = 1.0
+    bulk_modulus_scale: float = field(default=1.0, metadata={"internal": True})
 
     def bulk_modulus_args(self) -> tuple[int, float, float, float, float, float]:
         """Model id and its four coefficients, as the plant kernel expects them."""

@@ -60,7 +60,8 @@ def test_defaults_validate_and_every_field_is_declared():
     for cls in (*cp.COMPONENTS.values(), cp.Line):
         obj = cls()
         import dataclasses
-        names = {f.name for f in dataclasses.fields(cls)}
+        # internal fields (not config keys, e.g. the robustness corners' bulk-modulus factor) say so
+        names = {f.name for f in dataclasses.fields(cls) if not f.metadata.get("internal")}
         assert set(cp.specs(obj)) == names, cls
 
 
