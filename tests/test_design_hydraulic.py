@@ -25,7 +25,10 @@ def setup():
     plant = cfg.build_plant()
     # a 3 x 2 corner-and-middle grid keeps the test quick
     lin = linearize_grid(plant, [0.05, 0.25, 0.45], load_pressures=[-5e6, 1e7], outputs=("x_p",))
-    return cfg, plant, lin, cfg.design_specs()
+    # without the computation delay: these tests are about the PID rule on the integrating plant
+    # (the delay's own effect on the margins is tested against its closed form in test_robust_delay)
+    import dataclasses
+    return cfg, plant, lin, dataclasses.replace(cfg.design_specs(), computation_delay=0)
 
 
 def _rows(signals, alpha):
@@ -71,10 +74,11 @@ def test_pid_step_overshoot_below_spec_where_the_target_pm_pi_overshoots(setup):
     import importlib
     sch = importlib.import_module("servo_design.design.schedule")
     caps, sch.INTEGRAL_CAPS = sch.INTEGRAL_CAPS, ()
+    pos_caps, sch.POSITION_INTEGRAL_CAPS = sch.POSITION_INTEGRAL_CAPS, ()
     try:
         plain = design_grid(lin, specs, methods=("pid",))
     finally:
-        sch.INTEGRAL_CAPS = caps
+        sch.INTEGRAL_CAPS, sch.POSITION_INTEGRAL_CAPS = caps, pos_caps
     over = [_closed_loop_step(lin, plain["pid"], i, j, plant)["Overshoot"] for i in range(3) for j in range(2)]
     assert max(over) > 100 * specs.overshoot
 
@@ -84,11 +88,12 @@ def test_setpoint_weight_lowers_the_overshoot_of_a_type2_pi(setup):
     import importlib
     sch = importlib.import_module("servo_design.design.schedule")
     caps, sch.INTEGRAL_CAPS = sch.INTEGRAL_CAPS, ()
+    pos_caps, sch.POSITION_INTEGRAL_CAPS = sch.POSITION_INTEGRAL_CAPS, ()
     try:
         one = design_grid(lin, specs, methods=("pid",), setpoint_weight=1.0)
         two = design_grid(lin, specs, methods=("pid",), setpoint_weight="auto")
     finally:
-        sch.INTEGRAL_CAPS = caps
+        sch.INTEGRAL_CAPS, sch.POSITION_INTEGRAL_CAPS = caps, pos_caps
     # same loop (feedback part), reference weighted: the 2-DOF step overshoots less
     np.testing.assert_allclose(one["pid"].gains["Kp"], two["pid"].gains["Kp"])
     o1 = [_closed_loop_step(lin, one["pid"], i, j, plant)["Overshoot"] for i in range(3) for j in range(2)]
