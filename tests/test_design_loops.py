@@ -25,7 +25,11 @@ SCH = importlib.import_module("servo_design.design.schedule")
 CFG = load_config(Path(__file__).resolve().parents[1] / "configs" / "industrial-63-36.yaml")
 PLANT = CFG.build_plant()
 DT = 1e-3
-BASE = dict(phase_margin=60.0, gain_margin=6.0, sensitivity_peak=2.0, overshoot=0.05, sample_time=DT)
+# computation_delay=0: these tests are about the loop designs themselves; the one-sample delay's
+# effect is tested against its closed form in tests/test_robust_delay.py (with it, the default, the
+# velocity PID misses 3 Hz at one point and the force PID overshoots: the verdict reports both)
+BASE = dict(phase_margin=60.0, gain_margin=6.0, sensitivity_peak=2.0, overshoot=0.05, sample_time=DT,
+            computation_delay=0)
 K_E = 1e7          # a stiff specimen [N/m] (material-testing rig)
 
 

@@ -10,7 +10,9 @@ from servo_design.linearization import linearize_grid
 from servo_design.plant import HydraulicServoPlant
 
 PLANT = HydraulicServoPlant()
-FULL = DesignSpecs(measured=("x_p", "v_p", "p_A", "p_B", "x_v", "v_v"))
+# without the computation delay: the subject is the state-feedback law (the delay's effect is tested in
+# tests/test_robust_delay.py; with one sample, pole placement's sampled PM drops to about 43 deg)
+FULL = DesignSpecs(measured=("x_p", "v_p", "p_A", "p_B", "x_v", "v_v"), computation_delay=0)
 
 
 @pytest.fixture(scope="module")

@@ -103,9 +103,10 @@ def test_pulling_load_step_towards_cavitation(tmp_path, capsys):
 
 
 def test_long_valve_saturation(tmp_path, capsys):
-    # a 200 mm step from 100 mm: the PID drives the valve into saturation at the start of the travel
+    # a 300 mm step from 100 mm: the PID drives the valve into saturation at the start of the travel
+    # (this small valve cannot reach the 8 Hz asked: the tuned Kp ~ 5 1/m saturates above ~200 mm)
     rc, err, res, report = run_case(tmp_path, {"operating_grid.positions": ["100 mm"], "design.controllers": ["pid"],
-                                               "verification.scenarios": [{"type": "step", "size": "200 mm"}]},
+                                               "verification.scenarios": [{"type": "step", "size": "300 mm"}]},
                                     capsys)
     assert rc == 0, err
     m = _metrics(res)
@@ -114,12 +115,12 @@ def test_long_valve_saturation(tmp_path, capsys):
     _warning(res, report, "config: valve.rated_flow: 40 l/min moves the piston at most ")
     # the piston moves at most V_MAX_EXTEND = 0.4578 m/s (fully open valve, no load, no friction): over the
     # simulated time T (= saturation time / saturated fraction) it travels at most V_MAX_EXTEND T, and
-    # 10 ... 90 % of 200 mm takes at least 0.16 m / 0.4578 m/s = 0.350 s
+    # 10 ... 90 % of 300 mm takes at least 0.24 m / 0.4578 m/s = 0.524 s
     assert m["saturation_time_s"] > 0.0
     total = m["saturation_time_s"] / m["saturation_fraction"]
     assert 0.0 < m["final_position"] - 0.1 <= 1.01 * V_MAX_EXTEND * total
     if m["rise_time_s"] is not None:  # null when the run ends before 90 % (the workflow's horizon)
-        assert m["rise_time_s"] >= 0.8 * 0.2 / V_MAX_EXTEND
+        assert m["rise_time_s"] >= 0.8 * 0.3 / V_MAX_EXTEND
 
 
 def test_near_zero_dead_volume(tmp_path, capsys):

@@ -413,13 +413,11 @@ def test_load_pressure_force_error_is_the_friction_force(force_pl, pl_ramps, i):
     assert np.mean(gap) / a_a == pytest.approx(f_pred / a_a, rel=0.02)
 
 
-_SLOW_PL_INTEGRAL = pytest.mark.xfail(strict=True, reason=(
-    "design: the p_L-only PI at 49.5 mm has its integral corner at w_c/100 (Ki/Kp ~ 0.5 rad/s; "
-    "design_grid reports bandwidth 8.0 Hz < 10 Hz there): p_L still lags the 20 bar/s ramp by "
-    "~42 N (force terms) after 1 s, so the force error is friction + loop lag"))
+# (point 0 was a strict xfail while the p_L-only PI at 49.5 mm had its integral corner at w_c/100; the
+# smoothed schedule's integral now tracks the ramp there too)
 
 
-@pytest.mark.parametrize("i", [pytest.param(0, marks=_SLOW_PL_INTEGRAL), 1, 2, 3])
+@pytest.mark.parametrize("i", range(4))
 def test_load_pressure_loop_tracks_and_the_force_misses_by_the_friction(force_pl, pl_ramps, i):
     """The p_L loop follows its ramp within 5 % of the friction force (force terms), so the
     force error against the command A_A r is the friction's: F_f(v) within 6 %."""
