@@ -36,13 +36,17 @@ TRUTH = {"fluid.bulk_modulus.value": 1.1e9, "friction.viscous": 4000.0, "valve.r
 TS = 5e-4
 
 
-def independent_model(E, sigma, q_n):
-    """The right-hand side of the 6-state plant, written from docs/model.md (no servo_design code)."""
+def independent_model(E, sigma, q_n, coulomb=0.0, static=0.0, stribeck=0.01, lap=0.0):
+    """The right-hand side of the 6-state plant, written from docs/model.md (no servo_design code).
+
+    Friction ``sigma v + tanh(v / v_e) (coulomb + static exp(-|v| / stribeck))`` with v_e = 1 mm/s;
+    ``lap`` as a fraction of the spool stroke (> 0 overlap, < 0 underlap).
+    """
     a_a = math.pi / 4 * 0.05 ** 2
     a_b = math.pi / 4 * (0.05 ** 2 - 0.028 ** 2)
     p_s, p_t, dp_n, m, L, v0 = 160e5, 0.0, 35e5, 200.0, 0.3, 1e-4
     w, d = 2 * math.pi * 100.0, 0.7
-    eps, delta = 1e-3, 1e4                      # the model's opening smoothing and laminar transition
+    eps, delta, v_e = 1e-3, 1e4, 1e-3           # the model's opening smoothing, laminar transition, sign width
 
     def ramp(z):                                # smooth max(z, 0)
         return 0.5 * (z + math.sqrt(z * z + eps * eps))
@@ -50,18 +54,20 @@ def independent_model(E, sigma, q_n):
     def root(dp):                               # signed square root with a laminar slope at 0
         return dp / (dp * dp + delta * delta) ** 0.25
 
-    k = q_n / (ramp(1.0) * root(dp_n))          # one land passes q_n at full opening and dp_n
+    k = q_n / (ramp(1.0 - lap) * root(dp_n))    # one land passes q_n at full opening and dp_n
 
     def flows(p_a, p_b, x_v):
         x = min(max(x_v, -1.0), 1.0)
-        q_a = k * ramp(x) * root(p_s - p_a) - k * ramp(-x) * root(p_a - p_t)
-        q_b = k * ramp(-x) * root(p_s - p_b) - k * ramp(x) * root(p_b - p_t)
+        o_pa, o_at = ramp(x - lap), ramp(-x - lap)             # P->A and B->T, A->T and P->B openings
+        q_a = k * o_pa * root(p_s - p_a) - k * o_at * root(p_a - p_t)
+        q_b = k * o_at * root(p_s - p_b) - k * o_pa * root(p_b - p_t)
         return q_a, q_b
 
     def rhs(t, s, u):
         x_p, v_p, p_a, p_b, x_v, v_v = s
         q_a, q_b = flows(p_a, p_b, x_v)
-        return [v_p, (a_a * p_a - a_b * p_b - sigma * v_p) / m,
+        f_f = sigma * v_p + math.tanh(v_p / v_e) * (coulomb + static * math.exp(-abs(v_p) / stribeck))
+        return [v_p, (a_a * p_a - a_b * p_b - f_f) / m,
                 E / (v0 + a_a * x_p) * (q_a - a_a * v_p), E / (v0 + a_b * (L - x_p)) * (q_b + a_b * v_p),
                 v_v, w * w * (u - x_v) - 2 * d * w * v_v]
 

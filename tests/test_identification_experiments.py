@@ -1,0 +1,110 @@
+"""servo-design identify on dedicated experiments: a closed-loop log, friction ramps, valve-lap sweeps, and
+two experiments fitted together against either alone.
+
+The data come from the independent model of tests/test_identification.py
+(the plant's equations written again and integrated by plain
+``scipy.integrate.solve_ivp``, not the project's kernel), here with Stribeck
+friction, a lapped valve and, for the closed-loop log, a sampled controller law
+written in the test. Noise: 5 um on x_p, 0.3 bar on p_A and p_B.
+Budget: ~30 s for the file (small records at 2 kHz, Jacobian intervals).
+"""
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from servo_design.cli import main
+from servo_design.config import load_config
+from servo_design.datafiles import write_signals
+from servo_design.identification.workflow import prepare_identification, run_identification
+from test_identification import CONFIG, TS, independent_model
+
+ATOL = [1e-10, 1e-9, 1.0, 1.0, 1e-10, 1e-8]
+#: What the steps of tests/test_identification.py identify; known here (the config holds them).
+KNOWN = {"fluid.bulk_modulus.value": 1.1e9, "friction.viscous": 4000.0, "valve.rated_flow": 18.0 / 60000}
+
+
+def rig_config(folder, **values) -> str:
+    """The recovery rig's config with the known values (or ``values``) and Jacobian intervals, written out."""
+    v = {**KNOWN, "friction.coulomb": 0.0, "friction.static": 0.0, "valve.lap": 0.0, **values}
+    text = (CONFIG.replace("bulk_modulus: 1.5 GPa", f"bulk_modulus: {v['fluid.bulk_modulus.value']!r} Pa")
+            .replace("rated_flow: 25 l/min", f"rated_flow: {v['valve.rated_flow']!r} m^3/s")
+            .replace("lap: 0 %", f"lap: {v['valve.lap']!r}")
+            .replace("viscous: 2500 N*s/m, coulomb: 0 N, static: 0 N",
+                     f"viscous: {v['friction.viscous']!r} N*s/m, coulomb: {v['friction.coulomb']!r} N, "
+                     f"static: {v['friction.static']!r} N"))
+    text += "identification: {intervals: jacobian, noise: {x_p: 5 um, p_A: 0.3 bar, p_B: 0.3 bar}}\n"
+    path = folder / "rig.yaml"
+    path.write_text(text)
+    return str(path)
+
+
+def noisy(t, X, rng):
+    return [("x_p", "mm", 1e3 * (X[:, 0] + 5e-6 * rng.standard_normal(t.size))),
+            ("p_A", "bar", 1e-5 * (X[:, 2] + 3e4 * rng.standard_normal(t.size))),
+            ("p_B", "bar", 1e-5 * (X[:, 3] + 3e4 * rng.standard_normal(t.size)))]
+
+
+def at_rest(model, x_p):
+    """The independent model's rest state at ``x_p``, checked (with an overlap fsolve stalls at ~1e-9 Pa/s)."""
+    rhs, rest = model
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        s0 = rest(x_p)
+    assert np.all(np.abs(rhs(0.0, s0, s0[4])[:4]) < [1e-12, 1e-6, 1.0, 1.0])
+    return s0
+
+
+def sweep_record(model, knots, seed):
+    """A record of a piecewise-linear command through ``knots`` [(t, u), ...] from rest at mid-stroke.
+
+    The model is driven by the continuous command; the file logs, per sample
+    interval, its value at the interval's midpoint, so that the simulator's
+    zero-order hold passes the same valve-command integral over every interval.
+    """
+    rhs, rest = model
+    s0 = at_rest(model, 0.15)
+    tk, uk = np.array(knots, float).T
+    uk = uk + s0[4]                             # about the rest command (the spool where it rests)
+    t = np.arange(int(round(tk[-1] / TS)) + 1) * TS
+    sol = solve_ivp(lambda tt, s: rhs(tt, s, float(np.interp(tt, tk, uk))), (0.0, t[-1]), s0, method="LSODA",
+                    t_eval=t, rtol=1e-9, atol=ATOL)
+    assert sol.success
+    u = np.interp(t + TS / 2, tk, uk)
+    return [("t", "s", t), ("u_v", "-", u)] + noisy(t, sol.y.T, np.random.default_rng(seed))
+
+
+def fit(cfg_path, files, keys):
+    cfg = load_config(cfg_path)
+    return run_identification(prepare_identification(cfg, cfg_path, [str(f) for f in files], fit=keys),
+                              progress=False)
+
+
+# =============================================================================
+# friction from a slow ramp, lap from a slow sweep through zero
+# =============================================================================
+def test_coulomb_and_static_friction_from_a_slow_ramp(tmp_path):
+    truth = {"friction.coulomb": 300.0, "friction.static": 200.0}
+    model = independent_model(KNOWN["fluid.bulk_modulus.value"], KNOWN["friction.viscous"],
+                              KNOWN["valve.rated_flow"], coulomb=300.0, static=200.0, stribeck=0.01)
+    # the velocity swept slowly through 0 and the Stribeck region (c_s = 10 mm/s) up to ~25 mm/s, both ways
+    write_signals(tmp_path / "ramp.csv", sweep_record(model, [(0, 0), (0.02, 0), (0.35, 0.09), (1.0, -0.09),
+                                                             (1.2, 0)], 4))
+    cfg = rig_config(tmp_path, **{"friction.coulomb": 200.0, "friction.static": 300.0})    # 33 % and 50 % off
+    run = fit(cfg, [tmp_path / "ramp.csv"], list(truth))
+    for key, value in truth.items():
+        assert abs(run.estimates[key] / value - 1) < 0.10, (key, run.estimates[key], value)
+
+
+@pytest.mark.parametrize("lap", [0.02, -0.02])
+def test_valve_lap_from_a_slow_sweep_through_zero(tmp_path, lap):
+    model = independent_model(KNOWN["fluid.bulk_modulus.value"], KNOWN["friction.viscous"],
+                              KNOWN["valve.rated_flow"], lap=lap)
+    write_signals(tmp_path / "sweep.csv", sweep_record(model, [(0, 0), (0.02, 0), (0.2, -0.06), (0.6, 0.06),
+                                                              (0.8, 0)], 5))
+    run = fit(rig_config(tmp_path), [tmp_path / "sweep.csv"], ["valve.lap"])      # from a critical centre
+    assert abs(run.estimates["valve.lap"] - lap) < 0.001, (run.estimates["valve.lap"], lap)
