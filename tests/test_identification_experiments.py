@@ -108,3 +108,62 @@ def test_valve_lap_from_a_slow_sweep_through_zero(tmp_path, lap):
                                                               (0.8, 0)], 5))
     run = fit(rig_config(tmp_path), [tmp_path / "sweep.csv"], ["valve.lap"])      # from a critical centre
     assert abs(run.estimates["valve.lap"] - lap) < 0.001, (run.estimates["valve.lap"], lap)
+
+
+# =============================================================================
+# a closed-loop log: r and the measured signals, no u_v
+# =============================================================================
+def closed_loop_record(model, controller, steps, duration, seed):
+    """A position loop run on the independent model: the controller's law written here, its tables read.
+
+    Per sample n: ``w = [r, x_p, 1]`` at t_n, ``u = Cd z + Dd w`` (clipped) held
+    to t_{n+1}, ``z <- Ad z + Bd w``, the matrices interpolated linearly in the
+    sampled x_p (the controller is scheduled over position, one load point).
+    """
+    assert controller.inputs == ("r", "x_p", "one") and controller.schedule[0] == "x_p"
+    assert len(controller.schedule_grid[1]) == 1 and controller.Aw is None and controller.schedule_tau == 0
+    assert controller.sample_time == TS
+    grid = controller.schedule_grid[0]
+
+    def at(M, y):
+        cols = M[:, 0].reshape(grid.size, -1).T
+        return np.array([np.interp(y, grid, c) for c in cols]).reshape(M.shape[2:])
+    rhs, _ = model
+    s = at_rest(model, 0.15)
+    t = np.arange(int(round(duration / TS)) + 1) * TS
+    r = np.full(t.size, 0.15)
+    for t0, v in steps:
+        r[t >= t0 - 1e-12] = v
+    X = np.zeros((t.size, 6))
+    X[0] = s
+    z = np.zeros(controller.n_states) if controller.z0 is None else np.array(controller.z0, float)
+    for n in range(t.size - 1):
+        w = np.array([r[n], s[0], 1.0])
+        Ad, Bd, Cd, Dd = (at(M, s[0]) for M in (controller.Ad, controller.Bd, controller.Cd, controller.Dd))
+        u = float(np.clip((Cd @ z + Dd @ w)[0] + controller.u_offset, -controller.u_limit, controller.u_limit))
+        z = Ad @ z + Bd @ w
+        sol = solve_ivp(rhs, (t[n], t[n + 1]), s, method="LSODA", args=(u,), rtol=1e-9, atol=ATOL)
+        assert sol.success
+        s = X[n + 1] = sol.y[:, -1]
+    return [("t", "s", t), ("r", "mm", 1e3 * r)] + noisy(t, X, np.random.default_rng(seed))
+
+
+def test_closed_loop_log_is_fitted_by_simulating_the_loop(tmp_path):
+    from servo_design.stages import scheduled_controller
+    # the catalogue plant (bulk modulus 1.5 GPa, 25 l/min) designs the loop on the machine and starts the fit
+    start = {"fluid.bulk_modulus.value": 1.5e9, "valve.rated_flow": 25.0 / 60000}
+    cfg_path = rig_config(tmp_path, **start)
+    cfg = load_config(cfg_path)
+    ctrl = scheduled_controller(cfg, "p", cfg.build_plant())
+    model = independent_model(KNOWN["fluid.bulk_modulus.value"], KNOWN["friction.viscous"], KNOWN["valve.rated_flow"])
+    write_signals(tmp_path / "loop.csv", closed_loop_record(model, ctrl, [(0.01, 0.16), (0.12, 0.145)], 0.25, 6))
+    out = tmp_path / "out"
+    assert main(["identify", cfg_path, "--data", str(tmp_path / "loop.csv"), "--controller", "p",
+                 "--fit", *start, "--out", str(out), "--formats", "html", "--quiet"]) == 0
+    doc = json.loads((out / "identification.json").read_text())
+    assert doc["provenance"]["controller"] == "p"
+    for key, tol in (("fluid.bulk_modulus.value", 0.03), ("valve.rated_flow", 0.01)):
+        p = doc["parameters"][key]
+        assert abs(p["initial"] / KNOWN[key] - 1) >= 0.3
+        assert abs(p["estimate"] / KNOWN[key] - 1) < tol, (key, p["estimate"], KNOWN[key])
+    assert min(doc["fit"]["experiments"][0]["fit_pct"].values()) > 90
