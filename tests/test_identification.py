@@ -36,11 +36,12 @@ TRUTH = {"fluid.bulk_modulus.value": 1.1e9, "friction.viscous": 4000.0, "valve.r
 TS = 5e-4
 
 
-def independent_model(E, sigma, q_n, coulomb=0.0, static=0.0, stribeck=0.01, lap=0.0):
+def independent_model(E, sigma, q_n, coulomb=0.0, static=0.0, stribeck=0.01, lap=0.0, force=0.0):
     """The right-hand side of the 6-state plant, written from docs/model.md (no servo_design code).
 
     Friction ``sigma v + tanh(v / v_e) (coulomb + static exp(-|v| / stribeck))`` with v_e = 1 mm/s;
-    ``lap`` as a fraction of the spool stroke (> 0 overlap, < 0 underlap).
+    ``lap`` as a fraction of the spool stroke (> 0 overlap, < 0 underlap); a constant external
+    ``force`` opposing extension.
     """
     a_a = math.pi / 4 * 0.05 ** 2
     a_b = math.pi / 4 * (0.05 ** 2 - 0.028 ** 2)
@@ -67,7 +68,7 @@ def independent_model(E, sigma, q_n, coulomb=0.0, static=0.0, stribeck=0.01, lap
         x_p, v_p, p_a, p_b, x_v, v_v = s
         q_a, q_b = flows(p_a, p_b, x_v)
         f_f = sigma * v_p + math.tanh(v_p / v_e) * (coulomb + static * math.exp(-abs(v_p) / stribeck))
-        return [v_p, (a_a * p_a - a_b * p_b - f_f) / m,
+        return [v_p, (a_a * p_a - a_b * p_b - f_f - force) / m,
                 E / (v0 + a_a * x_p) * (q_a - a_a * v_p), E / (v0 + a_b * (L - x_p)) * (q_b + a_b * v_p),
                 v_v, w * w * (u - x_v) - 2 * d * w * v_v]
 
@@ -76,7 +77,7 @@ def independent_model(E, sigma, q_n, coulomb=0.0, static=0.0, stribeck=0.01, lap
         def eqs(z):
             p_a, p_b, x_v = z[0] * 1e7, z[1] * 1e7, z[2] * 1e-3
             q_a, q_b = flows(p_a, p_b, x_v)
-            return [q_a * 1e6, q_b * 1e6, (a_a * p_a - a_b * p_b) * 1e-4]
+            return [q_a * 1e6, q_b * 1e6, (a_a * p_a - a_b * p_b - force) * 1e-4]
         z = fsolve(eqs, [0.6, 0.9, 0.0], xtol=1e-13)
         return np.array([x_p, 0.0, z[0] * 1e7, z[1] * 1e7, z[2] * 1e-3, 0.0])
     return rhs, rest

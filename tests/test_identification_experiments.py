@@ -11,6 +11,7 @@ Budget: ~30 s for the file (small records at 2 kHz, Jacobian intervals).
 from __future__ import annotations
 
 import json
+from pathlib import Path
 import warnings
 
 import numpy as np
@@ -59,15 +60,15 @@ def at_rest(model, x_p):
     return s0
 
 
-def sweep_record(model, knots, seed):
-    """A record of a piecewise-linear command through ``knots`` [(t, u), ...] from rest at mid-stroke.
+def sweep_record(model, knots, seed, x_p=0.15):
+    """A record of a piecewise-linear command through ``knots`` [(t, u), ...] from rest at ``x_p``.
 
     The model is driven by the continuous command; the file logs, per sample
     interval, its value at the interval's midpoint, so that the simulator's
     zero-order hold passes the same valve-command integral over every interval.
     """
     rhs, rest = model
-    s0 = at_rest(model, 0.15)
+    s0 = at_rest(model, x_p)
     tk, uk = np.array(knots, float).T
     uk = uk + s0[4]                             # about the rest command (the spool where it rests)
     t = np.arange(int(round(tk[-1] / TS)) + 1) * TS
@@ -167,3 +168,57 @@ def test_closed_loop_log_is_fitted_by_simulating_the_loop(tmp_path):
         assert abs(p["initial"] / KNOWN[key] - 1) >= 0.3
         assert abs(p["estimate"] / KNOWN[key] - 1) < tol, (key, p["estimate"], KNOWN[key])
     assert min(doc["fit"]["experiments"][0]["fit_pct"].values()) > 90
+
+
+# =============================================================================
+# two experiments together against either alone, on a held-out third
+# =============================================================================
+def steps(levels, duration):
+    """Knots of a command staircase [(t, u), ...] with 1 ms edges."""
+    knots = [(0.0, 0.0)]
+    for t0, u in levels:
+        knots += [(t0, knots[-1][1]), (t0 + 0.001, u)]
+    return knots + [(duration, knots[-1][1])]
+
+
+def test_two_positions_fitted_together_beat_either_alone_on_a_third(tmp_path):
+    # At one position a chamber's pressure sees only E / V(x_p): the bulk modulus and the two dead volumes
+    # lie on a ridge. Steps at two positions separate them; the check is a third position.
+    truth = {"fluid.bulk_modulus.value": KNOWN["fluid.bulk_modulus.value"], "cylinder.dead_volume_a": 1e-4,
+             "cylinder.dead_volume_b": 1e-4}
+    model = independent_model(KNOWN["fluid.bulk_modulus.value"], KNOWN["friction.viscous"], KNOWN["valve.rated_flow"])
+    command = steps([(0.01, 0.1), (0.04, -0.1), (0.07, 0.0)], 0.1)
+    for name, x_p, seed in (("near_a", 0.07, 11), ("near_b", 0.23, 12), ("middle", 0.15, 13)):
+        write_signals(tmp_path / f"{name}.csv", sweep_record(model, command, seed, x_p=x_p))
+    cfg = rig_config(tmp_path, **{"fluid.bulk_modulus.value": 1.5e9})
+    text = Path(cfg).read_text().replace("dead_volume_a: 0.1 l, dead_volume_b: 0.1 l",
+                                         "dead_volume_a: 0.14 l, dead_volume_b: 0.14 l")       # 36 %, 40 % off
+    Path(cfg).write_text(text)
+    runs = {}
+    for files in (("near_a",), ("near_b",), ("near_a", "near_b")):
+        c = load_config(cfg)
+        runs[files] = run_identification(prepare_identification(
+            c, cfg, [str(tmp_path / f"{f}.csv") for f in files], fit=list(truth),
+            validate=[str(tmp_path / "middle.csv")]), progress=False)
+    both = runs[("near_a", "near_b")]
+    for key, value in truth.items():
+        assert abs(both.estimates[key] / value - 1) < 0.02, (key, both.estimates[key], value)
+    held_out = both.validation_stats[0]["fit_pct"]
+    assert set(held_out) == {"x_p", "p_A", "p_B"}
+    for alone in (runs[("near_a",)], runs[("near_b",)]):
+        assert any("not separable" in w for w in alone.warnings), alone.warnings
+        for signal, pct in alone.validation_stats[0]["fit_pct"].items():
+            assert held_out[signal] > pct + 1.0, (signal, held_out[signal], pct)
+
+
+def test_load_force_with_the_pressures_not_measured(tmp_path):
+    # Where p_A and p_B are not logged the start pressures are the trim of each trial plant, which moves
+    # with the load force (a trim kept from the first plant held them at the starting guess's force).
+    model = independent_model(KNOWN["fluid.bulk_modulus.value"], KNOWN["friction.viscous"], KNOWN["valve.rated_flow"],
+                              force=2000.0)
+    rec = sweep_record(model, steps([(0.01, 0.1), (0.06, -0.1), (0.11, 0.0)], 0.15), 14)
+    write_signals(tmp_path / "x_only.csv", [c for c in rec if c[0] in ("t", "u_v", "x_p")])
+    cfg = rig_config(tmp_path)
+    Path(cfg).write_text(Path(cfg).read_text().replace("load: {mass: 200 kg}", "load: {mass: 200 kg, force: 1 kN}"))
+    run = fit(cfg, [tmp_path / "x_only.csv"], ["load.force"])
+    assert abs(run.estimates["load.force"] / 2000.0 - 1) < 0.03, run.estimates

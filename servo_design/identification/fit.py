@@ -108,9 +108,13 @@ class Problem:
             x_p = self.cfg.simulation["initial"]["x_p"]
             x_p = 0.5 * plant.stroke if x_p is None else x_p
         f0 = float(exp.F_ext[0]) if exp.F_ext is not None else plant.load.force
-        if e not in self._extra_state:           # the trim once per experiment: line and supply states
-            self._extra_state[e] = rest_state(plant, x_p, f0)[0]
-        x = np.array(self._extra_state[e], float)
+        # the trim of this trial plant (the rest pressures move with a fitted load force, lap or leakage
+        # where they are not measured), kept while the parameters stay (the profile and bootstrap refits
+        # share it)
+        key = (plant.theta.tobytes(), f0, x_p)
+        if self._extra_state.get(e, (None,))[0] != key:
+            self._extra_state[e] = (key, rest_state(plant, x_p, f0)[0])
+        x = np.array(self._extra_state[e][1], float)
         x[0] = x_p
         x[0] += self._offset(e, "x_p")
         x[1] = (exp.initial("v_p") or 0.0) + self._offset(e, "v_p")
