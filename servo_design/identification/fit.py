@@ -31,6 +31,9 @@ from .model import Parameter, plant_with
 
 #: Relative tolerance of the simulations inside the fit: far below the finite-difference step (1e-3).
 FIT_RTOL = 1e-6
+#: Weight of the continuity defects of multiple shooting: a defect of one ``shoot_scale`` costs as much
+#: as DEFECT_WEIGHT noise levels of misfit, so that the fitted segments join.
+DEFECT_WEIGHT = 1e3
 #: chi-square quantile of one degree of freedom at 95 %.
 CHI2_95 = 3.841458820694124
 Z95 = 1.959963984540054
@@ -64,17 +67,43 @@ class Problem:
     #: noisy rest samples is itself uncertain, and intervals that ignore it are too narrow.
     nuisance: bool = True
     offsets: np.ndarray | None = None
+    #: Multiple shooting (:func:`segmented`): per entry of ``experiments``, (the record it is a segment of,
+    #: the segment's number); None: single shooting, every entry a whole record.
+    shooting: list[tuple[int, int]] | None = None
+    #: Start guesses [SI] and scales of the free start states (x_p, v_p, p_A, p_B, x_v, v_v) of the
+    #: segments after the first of each record, one row per such segment, and their full guessed states.
+    shoot_x0: np.ndarray | None = None
+    shoot_scale: np.ndarray | None = None
+    shoot_full: np.ndarray | None = None
+    shoot_z: np.ndarray | None = None
+    _ends: dict = field(default_factory=dict, repr=False)
 
     def slots(self) -> list[tuple[int, str]]:
         """(experiment, signal) of each start offset estimated with the parameters (in units of its noise)."""
         if not self.nuisance:
             return []
-        return [(e, s) for e, exp in enumerate(self.experiments) for s in START_SIGNALS if s in exp.signals]
+        return [(e, s) for e, exp in enumerate(self.experiments) for s in START_SIGNALS
+                if s in exp.signals and self._free_start(e) is None]
+
+    def parent(self, e: int) -> int:
+        """The record (index of the unsegmented experiments) that entry ``e`` belongs to."""
+        return e if self.shooting is None else self.shooting[e][0]
+
+    def _free_start(self, e: int) -> int | None:
+        """Row of ``shoot_x0`` of entry ``e`` (a segment after the first of its record), else None."""
+        if self.shooting is None or self.shooting[e][1] == 0:
+            return None
+        return sum(1 for k in range(e) if self.shooting[k][1] > 0)
+
+    def _last(self, e: int) -> bool:
+        """Whether entry ``e`` ends its record (a segment before another holds their shared sample once)."""
+        return self.shooting is None or e + 1 == len(self.shooting) or self.shooting[e + 1][1] == 0
 
     def like(self, **changes) -> "Problem":
         """A copy with some fields changed (the trimmed start states shared)."""
         kw = {f: getattr(self, f) for f in ("cfg", "parameters", "experiments", "noise", "weights", "controller",
-                                             "fixed", "_extra_state", "nuisance", "offsets")}
+                                             "fixed", "_extra_state", "nuisance", "offsets", "shooting",
+                                             "shoot_x0", "shoot_scale", "shoot_full", "shoot_z")}
         kw.update(changes)
         return Problem(**kw)
 
@@ -103,6 +132,12 @@ class Problem:
     def start(self, plant, exp: Experiment, e: int) -> np.ndarray:
         """The initial state: the rest at the first measured samples (trimmed where not measured)."""
         from ..sim.closed_loop import rest_state
+        k = self._free_start(e)
+        if k is not None:                   # a later segment: its start state is fitted
+            x = np.array(self.shoot_full[k], float)
+            z = np.zeros(6) if self.shoot_z is None else self.shoot_z[k]
+            x[:6] = self.shoot_x0[k] + self.shoot_scale[k] * z
+            return x
         x_p = exp.initial("x_p")
         if x_p is None:
             x_p = self.cfg.simulation["initial"]["x_p"]
@@ -158,21 +193,101 @@ class Problem:
         for s in exp.signals:
             y = np.asarray(res.signal(s), float)
             out[s] = y[:exp.t.size] if exp.uniform and y.size >= exp.t.size else np.interp(exp.t, res.t, y)
+        if self.shooting is not None:       # the state at the segment's last sample, for the defects
+            x = np.asarray(res.x, float)
+            self._ends[e] = np.array([np.interp(exp.t[-1], res.t, x[:, i]) for i in range(6)])
         return out
+
+    def defects(self) -> np.ndarray:
+        """Continuity of multiple shooting: the state a segment ends in minus the next one's fitted start,
+        in units of ``shoot_scale / DEFECT_WEIGHT`` (call after :meth:`residual_blocks`)."""
+        out = []
+        for e in range(len(self.experiments)):
+            k = self._free_start(e)
+            if k is not None:
+                out.append(DEFECT_WEIGHT * (self._ends[e - 1] - self.start(None, self.experiments[e], e)[:6])
+                           / self.shoot_scale[k])
+        return np.concatenate(out) if out else np.zeros(0)
 
     def residual_blocks(self, values: dict[str, float]) -> list[dict[str, np.ndarray]]:
         """Weighted residuals per experiment and signal, ``w (y_sim - y) / sigma``."""
         out = []
         for e, exp in enumerate(self.experiments):
             y = self.predict(values, e)
-            out.append({s: self.weights.get(s, 1.0) * (y[s] - exp.signals[s]) / self.noise[e][s]
+            n = exp.t.size if self._last(e) else exp.t.size - 1
+            out.append({s: self.weights.get(s, 1.0) * (y[s][:n] - exp.signals[s][:n]) / self.noise[e][s]
                         for s in self.fitted_signals(e)})
         return out
 
+    @property
+    def n_free(self) -> int:
+        """Entries of z after the parameters: start offsets, then the segments' start states."""
+        return len(self.slots()) + (0 if self.shoot_x0 is None else self.shoot_x0.size)
+
+    def set_free(self, z) -> None:
+        """Take the start offsets and the segments' start states from ``z`` (after the parameters)."""
+        n_p, n_o = len(self.parameters), len(self.slots())
+        self.offsets = np.asarray(z[n_p:n_p + n_o], float)
+        if self.shoot_x0 is not None:
+            self.shoot_z = np.asarray(z[n_p + n_o:], float).reshape(-1, 6)
+
     def residuals(self, z) -> np.ndarray:
-        self.offsets = np.asarray(z[len(self.parameters):], float)
+        self.set_free(z)
         blocks = self.residual_blocks(self.values(z))
-        return np.concatenate([r for b in blocks for r in b.values()])
+        r = np.concatenate([r for b in blocks for r in b.values()])
+        return r if self.shooting is None else np.concatenate([r, self.defects()])
+
+
+def segmented(problem: Problem, segments: int) -> Problem:
+    """The problem for multiple shooting: each record cut into ``segments`` of equal sample counts.
+
+    Segment j runs from its first sample to the first of segment j + 1 (the
+    shared sample is fitted once, by the later segment). The first segment
+    starts as a whole record does; each later one from its own start state
+    (x_p, v_p, p_A, p_B, x_v, v_v), fitted with the parameters: guessed from
+    the data where measured (v_p, if not, from the slope of x_p), else from a
+    simulation of the whole record with the initial parameters, and tied to
+    where the segment before ends by the continuity defects (:meth:`Problem.defects`).
+    A simulation that runs away over a long record, or rings with a wrong
+    phase, is restarted from the data at every segment.
+    """
+    from dataclasses import replace
+    if segments <= 1:
+        return problem
+    exps, shooting, noise, x0, full, scale = [], [], [], [], [], []
+    values = problem.values(np.zeros(len(problem.parameters)))
+    for e, exp in enumerate(problem.experiments):
+        n = exp.t.size
+        if n < 4 * segments:
+            raise ValueError(f"{exp.file}: {n} samples for {segments} segments, expected at least 4 per segment")
+        res, plant = problem.simulate(values, e)
+        x_sim = np.asarray(res.x, float)
+        edges = np.linspace(0, n - 1, segments + 1).round().astype(int)
+        for j in range(segments):
+            a, b = int(edges[j]), int(edges[j + 1])
+            cut = slice(a, b + 1)
+            exps.append(replace(exp, t=exp.t[cut] - exp.t[a], t0=exp.t0 + float(exp.t[a]),
+                                u_v=None if exp.u_v is None else exp.u_v[cut], r=None if exp.r is None else exp.r[cut],
+                                F_ext=None if exp.F_ext is None else exp.F_ext[cut],
+                                signals={s: y[cut] for s, y in exp.signals.items()},
+                                rest=exp.rest if j == 0 else 1))
+            shooting.append((e, j))
+            noise.append(problem.noise[e])              # shared: a re-estimated level applies to the record
+            if j == 0:
+                continue
+            guess = np.array([np.interp(exp.t[a], res.t, x_sim[:, i]) for i in range(x_sim.shape[1])])
+            for i, name in enumerate(START_SIGNALS):
+                if name in exp.signals:
+                    guess[i] = exp.signals[name][a]
+            if "v_p" not in exp.signals and "x_p" in exp.signals:
+                w = slice(max(a - 5, 0), min(a + 6, n))
+                guess[1] = float(np.polyfit(exp.t[w], exp.signals["x_p"][w], 1)[0])
+            full.append(guess)
+            x0.append(guess[:6])
+            scale.append(0.01 * np.asarray(plant.state_scales, float)[:6])
+    return problem.like(experiments=exps, noise=noise, shooting=shooting, shoot_x0=np.array(x0),
+                        shoot_scale=np.array(scale), shoot_full=np.array(full), shoot_z=None, offsets=None,
+                        _extra_state={})
 
 
 @dataclass
@@ -194,7 +309,7 @@ class FitResult:
 
 
 def _bounds(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
-    b = np.array([p.z_bounds for p in problem.parameters] + [(-np.inf, np.inf)] * len(problem.slots()),
+    b = np.array([p.z_bounds for p in problem.parameters] + [(-np.inf, np.inf)] * problem.n_free,
                  float).reshape(-1, 2)
     return b[:, 0], b[:, 1]
 
@@ -205,7 +320,7 @@ def fit(problem: Problem, z0=None, *, max_nfev: int = 200, progress: Callable | 
     ``progress(iteration, cost, values)`` is called after every iteration.
     """
     lo, hi = _bounds(problem)
-    n = len(problem.parameters) + len(problem.slots())
+    n = len(problem.parameters) + problem.n_free
     z0 = np.zeros(n) if z0 is None else np.clip(np.asarray(z0, float), lo, hi)
     pad_lo = np.where(np.isfinite(lo), 1e-9 * np.maximum(1, np.abs(lo)), 0.0)
     pad_hi = np.where(np.isfinite(hi), 1e-9 * np.maximum(1, np.abs(hi)), 0.0)
@@ -220,7 +335,7 @@ def fit(problem: Problem, z0=None, *, max_nfev: int = 200, progress: Callable | 
 
     r = least_squares(problem.residuals, z0, bounds=(lo, hi), method="trf", x_scale=1.0, diff_step=1e-3,
                       max_nfev=max_nfev, callback=callback)
-    problem.offsets = np.asarray(r.x[len(problem.parameters):], float)      # the start of the fitted runs
+    problem.set_free(r.x)                   # the start of the fitted runs (offsets, segment states) kept
     return FitResult(np.asarray(r.x, float), float(r.cost), np.asarray(r.jac, float), int(r.fun.size), int(r.nfev),
                      int(r.status), str(r.message))
 
@@ -267,7 +382,7 @@ def _subproblem(problem: Problem, i: int, zi: float, z_hat: np.ndarray) -> Probl
 
 def _profile_cost(problem: Problem, i: int, zi: float, z_hat: np.ndarray, max_nfev: int) -> float:
     sub = _subproblem(problem, i, zi, z_hat)
-    if not sub.parameters and not sub.slots():
+    if not sub.parameters and not sub.n_free:
         return 0.5 * float(np.sum(sub.residuals(np.zeros(0)) ** 2))
     return fit(sub, np.delete(z_hat, i), max_nfev=max_nfev).cost
 
@@ -326,7 +441,7 @@ def bootstrap_intervals(problem: Problem, res: FitResult, draws: int, seed: int 
     """
     rng = np.random.default_rng(seed)
     values = problem.values(res.z)
-    problem.offsets = np.asarray(res.z[len(problem.parameters):], float)
+    problem.set_free(res.z)
     fitted = [problem.predict(values, e) for e in range(len(problem.experiments))]
     estimates = []
     for _ in range(draws):

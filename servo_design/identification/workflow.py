@@ -84,13 +84,20 @@ def prepare_identification(cfg: RunConfig, config_path: str, data: list[str], fi
     if not fit and frf is None and not ident["parameters"]:
         raise ConfigError("--fit", "--fit/--frf: neither given, expected --fit KEY [KEY ...] (or an "
                                    "identification.parameters section) or --frf SIGNAL")
-    if ident["segments"] != 1:
-        raise ConfigError("identification.segments", f"identification.segments: {ident['segments']}: multiple "
-                                                     "shooting is not implemented yet, expected 1")
     plant = cfg.build_plant()
     ref_unit = reference_unit(cfg.design_specs().controlled, plant.is_motor)
     exps = [read_experiment(p, plant.is_motor, ref_unit) for p in data]
     vals = [read_experiment(p, plant.is_motor, ref_unit) for p in (validate or [])]
+    short = [e for e in exps if ident["segments"] > 1 and e.t.size < 4 * ident["segments"]]
+    if short:
+        raise ConfigError("identification.segments", f"identification.segments: {ident['segments']}: "
+                                                     f"{short[0].file} has {short[0].t.size} samples, expected at "
+                                                     "least 4 per segment")
+    if ident["segments"] > 1 and any(e.closed_loop for e in exps):
+        raise ConfigError("identification.segments", f"identification.segments: {ident['segments']}: "
+                                                     f"{next(e for e in exps if e.closed_loop).file} is a closed-loop "
+                                                     "log (no u_v), expected 1 (a segment cannot restart the "
+                                                     "controller's state)")
     method = None
     if any(e.closed_loop for e in exps + vals):
         method = controller if controller is not None else cfg.controllers[0]
@@ -186,22 +193,27 @@ def run_identification(inputs: IdentificationInputs, progress: bool = True) -> I
         from ..stages import scheduled_controller
         controller = scheduled_controller(cfg, inputs.controller, cfg.build_plant())
     noise = [_noise(cfg, e) for e in inputs.experiments]
-    problem = F.Problem(cfg, inputs.parameters, inputs.experiments, noise, dict(ident["weights"]), controller)
+    whole = F.Problem(cfg, inputs.parameters, inputs.experiments, noise, dict(ident["weights"]), controller)
+    problem = whole
     values: dict[str, float] = {}
     if inputs.parameters:
+        if ident["segments"] > 1:
+            problem = F.segmented(whole, ident["segments"])
         bar = _Progress(inputs.parameters, progress)
         res = F.fit(problem, max_nfev=ident["max_evaluations"], progress=bar)
         estimated = [s for s in MEASURED if ident["noise"].get(s) is None]
         if estimated:       # noise levels from the residuals of the first fit, then the fit again from there
             blocks = problem.residual_blocks(problem.values(res.z))
-            for e, b in enumerate(blocks):
-                for s, r in b.items():
-                    if s in estimated:
+            for e in range(len(inputs.experiments)):        # per record (its segments share the level)
+                for s in estimated:
+                    r = [b[s] for k, b in enumerate(blocks) if problem.parent(k) == e and s in b]
+                    if r:
+                        r = np.concatenate(r)
                         noise[e][s] *= max(float(np.sqrt(np.mean(r * r))), 1e-12)
             res = F.fit(problem, res.z, max_nfev=ident["max_evaluations"], progress=bar)
         bar.done(f"fit: {res.nfev} simulations, cost {res.cost:.6g} ({res.message})")
         values = problem.values(res.z)
-        problem.offsets = res.z[len(inputs.parameters):]
+        problem.set_free(res.z)
         run.result, run.s2 = res, res.s2
         run.estimates = {p.key: values[p.key] for p in inputs.parameters}
         run.ci95_jacobian = F.jacobian_intervals(problem, res)
@@ -219,13 +231,16 @@ def run_identification(inputs: IdentificationInputs, progress: bool = True) -> I
         run.ci95_method = how
         run.warnings += _fit_warnings(problem, res, run)
     run.noise = noise
-    run.fit_stats, run.traces = _stats(problem, values)
+    if problem is not whole:        # fit % as MATLAB's compare: each record simulated whole from its start
+        whole.offsets = res.z[len(inputs.parameters):len(inputs.parameters) + len(whole.slots())] \
+            if len(problem.slots()) == len(whole.slots()) else None
+    run.fit_stats, run.traces = _stats(whole, values)
     if inputs.validation:
         vp = F.Problem(cfg, inputs.parameters, inputs.validation, [_noise(cfg, e) for e in inputs.validation],
                        dict(ident["weights"]), controller)
         run.validation_stats, run.validation_traces = _stats(vp, values)
     if inputs.frf_signal is not None:
-        run.frf = _frf(problem, values, inputs.frf_signal)
+        run.frf = _frf(whole, values, inputs.frf_signal)
     return run
 
 
