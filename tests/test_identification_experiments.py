@@ -149,7 +149,7 @@ def closed_loop_record(model, controller, steps, duration, seed):
     return [("t", "s", t), ("r", "mm", 1e3 * r)] + noisy(t, X, np.random.default_rng(seed))
 
 
-def test_closed_loop_log_is_fitted_by_simulating_the_loop(tmp_path):
+def test_closed_loop_log_is_fitted_by_simulating_the_loop(tmp_path, capsys):
     from servo_design.stages import scheduled_controller
     # the catalogue plant (bulk modulus 1.5 GPa, 25 l/min) designs the loop on the machine and starts the fit
     start = {"fluid.bulk_modulus.value": 1.5e9, "valve.rated_flow": 25.0 / 60000}
@@ -168,6 +168,11 @@ def test_closed_loop_log_is_fitted_by_simulating_the_loop(tmp_path):
         assert abs(p["initial"] / KNOWN[key] - 1) >= 0.3
         assert abs(p["estimate"] / KNOWN[key] - 1) < tol, (key, p["estimate"], KNOWN[key])
     assert min(doc["fit"]["experiments"][0]["fit_pct"].values()) > 90
+    Path(cfg_path).write_text(Path(cfg_path).read_text().replace("intervals: jacobian", "intervals: jacobian, segments: 2"))
+    assert main(["identify", cfg_path, "--data", str(tmp_path / "loop.csv"), "--controller", "p", "--fit", *start,
+                 "--out", str(tmp_path / "out2"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "is a closed-loop log" in err and len(err.strip().splitlines()) == 1
 
 
 # =============================================================================
@@ -222,3 +227,24 @@ def test_load_force_with_the_pressures_not_measured(tmp_path):
     Path(cfg).write_text(Path(cfg).read_text().replace("load: {mass: 200 kg}", "load: {mass: 200 kg, force: 1 kN}"))
     run = fit(cfg, [tmp_path / "x_only.csv"], ["load.force"])
     assert abs(run.estimates["load.force"] / 2000.0 - 1) < 0.03, run.estimates
+
+
+# =============================================================================
+# multiple shooting
+# =============================================================================
+def test_multiple_shooting_recovers_what_single_shooting_does(tmp_path):
+    # A 1 s record of x_p alone under a 2 kN load, fitted in 4 segments, each from its own fitted start
+    # state, joined by the continuity defects: the estimates match the truth, and the whole record
+    # simulated from its start with them (the fit % reported) matches the data.
+    model = independent_model(KNOWN["fluid.bulk_modulus.value"], KNOWN["friction.viscous"], KNOWN["valve.rated_flow"],
+                              force=2000.0)
+    rec = sweep_record(model, steps([(0.05, 0.02), (0.25, -0.02), (0.45, 0.02), (0.65, -0.02), (0.85, 0.0)], 1.0),
+                       15)
+    write_signals(tmp_path / "long.csv", [c for c in rec if c[0] in ("t", "u_v", "x_p")])
+    cfg = rig_config(tmp_path, **{"valve.rated_flow": 25.0 / 60000})
+    Path(cfg).write_text(Path(cfg).read_text().replace("load: {mass: 200 kg}", "load: {mass: 200 kg, force: 1 kN}")
+                         .replace("intervals: jacobian", "intervals: jacobian, segments: 4"))
+    run = fit(cfg, [tmp_path / "long.csv"], ["load.force", "valve.rated_flow"])
+    assert abs(run.estimates["load.force"] / 2000.0 - 1) < 0.03, run.estimates
+    assert abs(run.estimates["valve.rated_flow"] / KNOWN["valve.rated_flow"] - 1) < 0.01, run.estimates
+    assert len(run.fit_stats) == 1 and run.fit_stats[0]["fit_pct"]["x_p"] > 95

@@ -231,6 +231,41 @@ class Problem:
         if self.shoot_x0 is not None:
             self.shoot_z = np.asarray(z[n_p + n_o:], float).reshape(-1, 6)
 
+    def jacobian(self, z, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Forward differences of :meth:`residuals` (relative step 1e-3, least_squares' ``diff_step``) that
+        simulate again only what a column moves: every segment for a parameter, one for its start."""
+        z = np.asarray(z, float)
+        n_p, slots = len(self.parameters), self.slots()
+        values = self.values(z)
+        self.set_free(z)
+        blocks = self.residual_blocks(values)
+        outs = [np.concatenate(list(b.values())) if b else np.zeros(0) for b in blocks]
+        ends = dict(self._ends)
+        r0 = np.concatenate(outs + [self.defects()])
+        owner = [e for e, _ in slots] + [e for e in range(len(self.experiments)) if self._free_start(e) is not None
+                                         for _ in range(6)]
+        J = np.zeros((r0.size, z.size))
+        for c in range(z.size):
+            h = 1e-3 * max(1.0, abs(z[c]))
+            if z[c] + h > hi[c]:
+                h = -h
+            zc = z.copy()
+            zc[c] += h
+            self.set_free(zc)
+            moved = range(len(outs)) if c < n_p else [owner[c - n_p]]
+            vals = self.values(zc) if c < n_p else values
+            new = list(outs)
+            for e in moved:
+                y = self.predict(vals, e)
+                exp = self.experiments[e]
+                n = exp.t.size if self._last(e) else exp.t.size - 1
+                new[e] = np.concatenate([self.weights.get(s, 1.0) * (y[s][:n] - exp.signals[s][:n])
+                                         / self.noise[e][s] for s in self.fitted_signals(e)])
+            J[:, c] = (np.concatenate(new + [self.defects()]) - r0) / h
+            self._ends = dict(ends)
+        self.set_free(z)
+        return J
+
     def residuals(self, z) -> np.ndarray:
         self.set_free(z)
         blocks = self.residual_blocks(self.values(z))
@@ -333,7 +368,8 @@ def fit(problem: Problem, z0=None, *, max_nfev: int = 200, progress: Callable | 
         if progress is not None:
             progress(count[0], float(intermediate_result.cost), problem.values(intermediate_result.x))
 
-    r = least_squares(problem.residuals, z0, bounds=(lo, hi), method="trf", x_scale=1.0, diff_step=1e-3,
+    jac = "2-point" if problem.shooting is None else (lambda z: problem.jacobian(z, lo, hi))
+    r = least_squares(problem.residuals, z0, jac=jac, bounds=(lo, hi), method="trf", x_scale=1.0, diff_step=1e-3,
                       max_nfev=max_nfev, callback=callback)
     problem.set_free(r.x)                   # the start of the fitted runs (offsets, segment states) kept
     return FitResult(np.asarray(r.x, float), float(r.cost), np.asarray(r.jac, float), int(r.fun.size), int(r.nfev),
