@@ -7,7 +7,9 @@ a closed-loop log, by the logged reference through the config's controller,
 designed once on the initial plant: the controller on the machine did not
 change), minus the measurement, in units of its noise level. The fit is
 ``scipy.optimize.least_squares`` (trf, finite-difference Jacobian) on the
-scaled coordinates of :mod:`.model`, all experiments at once.
+scaled coordinates of :mod:`.model`, all experiments at once. With multiple
+shooting (:func:`segmented`) each record is cut into segments whose start
+states are fitted too, joined by continuity defects weighted into the residual.
 
 Intervals (95 %): the Jacobian one, ``z +- 1.96 sqrt(diag(s^2 (J^T J)^-1))``
 with ``s^2`` the residual variance, which is optimistic when the residuals

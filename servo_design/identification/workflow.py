@@ -232,8 +232,8 @@ def run_identification(inputs: IdentificationInputs, progress: bool = True) -> I
         run.warnings += _fit_warnings(problem, res, run)
     run.noise = noise
     if problem is not whole:        # fit % as MATLAB's compare: each record simulated whole from its start
-        whole.offsets = res.z[len(inputs.parameters):len(inputs.parameters) + len(whole.slots())] \
-            if len(problem.slots()) == len(whole.slots()) else None
+        n_p = len(inputs.parameters)    # (the first segments' start offsets are the records', in order)
+        whole.offsets = res.z[n_p:n_p + len(whole.slots())]
     run.fit_stats, run.traces = _stats(whole, values)
     if inputs.validation:
         vp = F.Problem(cfg, inputs.parameters, inputs.validation, [_noise(cfg, e) for e in inputs.validation],
@@ -295,7 +295,9 @@ def results(run: IdentificationRun) -> dict[str, Any]:
                           "data": [e.file for e in inp.experiments], "validation_data": [e.file for e in inp.validation],
                           "controller": inp.controller, "created": datetime.datetime.now(datetime.timezone.utc)
                           .isoformat(timespec="seconds"),
-                          "method": "output error, scipy.optimize.least_squares (trf), compiled simulator",
+                          "method": "output error, scipy.optimize.least_squares (trf), compiled simulator"
+                                    + (f", multiple shooting in {inp.cfg.identification['segments']} segments "
+                                       "per record" if inp.cfg.identification["segments"] > 1 else ""),
                           "residual_variance": None if math.isnan(run.s2) else run.s2,
                           "noise": [{"file": e.file, **n} for e, n in zip(inp.experiments, run.noise)]},
            "parameter_order": [p.key for p in inp.parameters],
