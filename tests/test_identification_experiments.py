@@ -6,7 +6,7 @@ The data come from the independent model of tests/test_identification.py
 ``scipy.integrate.solve_ivp``, not the project's kernel), here with Stribeck
 friction, a lapped valve and, for the closed-loop log, a sampled controller law
 written in the test. Noise: 5 um on x_p, 0.3 bar on p_A and p_B.
-Budget: ~30 s for the file (small records at 2 kHz, Jacobian intervals).
+Budget: ~20 s for the file (small records at 2 kHz, Jacobian intervals; ~12 s CPU here).
 """
 from __future__ import annotations
 

@@ -179,7 +179,7 @@ def _stats(problem: F.Problem, values: dict[str, float]) -> tuple[list[dict], li
         rmse = {s: float(np.sqrt(np.mean((exp.signals[s] - y[s]) ** 2))) for s in exp.signals}
         stats.append({"file": exp.file, "fit_pct": fp, "rmse": rmse})
         traces.append({"file": exp.file, "t": exp.t + exp.t0, "measured": exp.signals, "fitted": y,
-                       "u_v": exp.u_v, "r": exp.r})
+                       "u_v": exp.u_v, "r": exp.r, "loop": problem.cfg.design_specs().controlled})
     return stats, traces
 
 

@@ -32,6 +32,8 @@ def _traces_figure(tr: dict, title: str, path: Path, residuals: bool) -> None:
         else:
             ax.plot(tr["t"], tr["measured"][s] * k, color="0.55", lw=0.8, label="measured")
             ax.plot(tr["t"], tr["fitted"][s] * k, color="#1f77b4", lw=1.2, label="simulated")
+            if tr.get("u_v") is None and tr.get("r") is not None and s == tr.get("loop"):
+                ax.plot(tr["t"], tr["r"] * k, color="0.2", lw=0.8, ls="--", label="reference r")    # closed loop
             ax.set_ylabel(f"{s} [{unit}]", fontsize=8)
             ax.legend(loc="best", fontsize=7)
         ax.grid(True, alpha=0.3)
