@@ -35,6 +35,7 @@ _EXPORTS = {
     "GridDesign": ".design", "schedule": ".design", "check_between_points": ".design",
     "GivenPID": ".design.given", "GivenStateSpace": ".design.given", "given_grid": ".design.given",
     "DiscreteController": ".controller", "open_loop": ".controller",
+    "scheduled_iosystem": ".design.iosystem", "ScheduledIOSystem": ".design.iosystem",
     "read_signals": ".datafiles", "write_signals": ".datafiles",
     "simulate": ".sim.closed_loop", "Sensor": ".sim.closed_loop", "SimulationResult": ".sim.result",
     "make_scenario": ".sim.scenarios", "Scenario": ".sim.scenarios",
