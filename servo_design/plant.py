@@ -825,18 +825,29 @@ class HydraulicServoPlant:
         return hydraulic_natural_frequency(x[..., 0], x[..., 1], x[..., 2], x[..., 3], self.theta)
 
     def to_iosystem(self, name: str = "plant", outputs=("x_p",)):
-        """python-control ``NonlinearIOSystem`` with named states, inputs and outputs."""
+        """python-control ``NonlinearIOSystem`` with named states, inputs and outputs.
+
+        ``outputs`` from :data:`OUTPUTS` and the valve states ``x_v``, ``v_v`` (what a
+        controller may measure). The system's ``signal_units`` maps every input, output
+        and state name to its SI unit.
+        """
         import control as ct
+        valve = ("x_v", "v_v")
         for o in outputs:
-            if o not in OUTPUTS:
-                raise ValueError(f"outputs: {o!r}: expected one of {', '.join(OUTPUTS)}")
+            if o not in OUTPUTS + valve:
+                raise ValueError(f"outputs: {o!r}: expected one of {', '.join(OUTPUTS + valve)}")
+        cols = {o: self.index(o) for o in outputs if o in valve}
 
         def updfcn(t, x, u, params):
             return self.rhs(x, u)
 
         def outfcn(t, x, u, params):
             o = self.outputs(x)
-            return np.array([o[k] for k in outputs])
+            return np.array([x[cols[k]] if k in cols else o[k] for k in outputs])
 
-        return ct.nlsys(updfcn, outfcn, states=list(self.state_names), inputs=list(INPUTS),
-                        outputs=list(outputs), name=name)
+        sys = ct.nlsys(updfcn, outfcn, states=list(self.state_names), inputs=list(INPUTS),
+                       outputs=list(outputs), name=name)
+        from .linearization import signal_unit
+        sys.signal_units = dict(zip(self.state_names, self.state_units))
+        sys.signal_units.update({s: signal_unit(s) for s in (*INPUTS, *outputs) if s not in sys.signal_units})
+        return sys

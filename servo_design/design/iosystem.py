@@ -56,7 +56,7 @@ class ScheduledIOSystem(_NLSys):
     schedule_tau : float
         Time constant of the p_L filter [s] (0: none).
     signal_units : dict of str to str
-        SI unit of every input, output and state.
+        SI unit of every input and output (and of the state ``p_L_f``; the states z have none).
     """
 
     def __init__(self, table: DiscreteController, aw: np.ndarray, name: str):
@@ -65,8 +65,10 @@ class ScheduledIOSystem(_NLSys):
         self.u_limit = float(table.u_limit)
         self.schedule_tau = float(table.schedule_tau)
         law = [s for s in table.inputs if s != "one"]
-        sched = ["p_L" if s == "p_L_f" else s for s in table.schedule]
-        ins = law + [s for s in sched if s not in law]
+        # an axis of one node schedules nothing: its signal is not needed
+        live = [np.size(c) > 1 for c in table.schedule_grid]
+        sched = ["p_L" if s == "p_L_f" else s for s, on in zip(table.schedule, live) if on]
+        ins = law + [s for s in dict.fromkeys(sched) if s not in law]
         for s in ins:
             if s not in PLANT_SIGNALS and s not in ("r", "r_dot"):
                 raise ValueError(f"{name}: controller signal {s!r}: expected one of r, r_dot, "
@@ -74,18 +76,21 @@ class ScheduledIOSystem(_NLSys):
         self._law = np.array([ins.index(s) for s in law], dtype=int)
         self._one = "one" in table.inputs
         self._nz = table.n_states
-        filt = self.schedule_tau > 0
-        self._sched = [(None if s == "p_L_f" else ins.index(s)) for s in table.schedule]
+        filt = self.schedule_tau > 0 and any(on and s == "p_L_f" for s, on in zip(table.schedule, live))
+        self.schedule_tau = self.schedule_tau if filt else 0.0
+        self._sched = [(-1 if not on else None if s == "p_L_f" else ins.index(s))
+                       for s, on in zip(table.schedule, live)]
         self._i_pl = ins.index("p_L") if filt else None
         states = [f"z{k}" for k in range(self._nz)] + (["p_L_f"] if filt else [])
         super().__init__(self._update, self._output, inputs=ins, outputs=["u_v"], states=states, name=name)
         self.signal_units = {s: signal_unit(s) for s in ins + ["u_v"]}
-        self.signal_units.update({s: ("Pa" if s == "p_L_f" else "?") for s in states})
+        if filt:
+            self.signal_units["p_L_f"] = "Pa"
 
     def _law_at(self, x, u):
         """(matrices at the current schedule, w, z, u_c, u_s)."""
         nz = self._nz
-        sigma = [x[nz] if i is None else u[i] for i in self._sched]
+        sigma = [x[nz] if i is None else 0.0 if i < 0 else u[i] for i in self._sched]
         A, B, C, D = self.table.matrices_at(sigma)
         w = u[self._law]
         if self._one:
