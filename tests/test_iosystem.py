@@ -3,7 +3,7 @@
 References: the trimmed valve opening of :func:`servo_design.trim` (the controller at rest at a
 grid point's trim), the interpolation rule written out in the test (between points), and the
 sampled law run by :func:`servo_design.simulate` on the compiled plant (closed loop).
-Budget: ~15 s in all (design ~2 s; three ``ct.input_output_response`` runs of 0.2 s, ~2 s each).
+Budget: ~20 s in all (design ~2 s; five ``ct.input_output_response`` runs of 0.2-0.3 s, ~2 s each).
 """
 from __future__ import annotations
 
@@ -29,11 +29,11 @@ def setup():
     grid = sd.linearize_grid(plant, cfg.grid_positions, load_pressures=cfg.grid_load_pressures,
                              outputs=("x_p", "p_A", "p_B"))
     gd = sd.design_grid(grid, cfg.design_specs(), ["pid", "lqi"])
-    return plant, grid, gd
+    return plant, grid, gd, cfg
 
 
 def test_interface_and_units(setup):
-    plant, grid, gd = setup
+    plant, grid, gd, _ = setup
     K = sd.scheduled_iosystem(gd, "pid", filter_tau=0.05)
     assert isinstance(K, ct.NonlinearIOSystem) and K.isctime()
     assert K.input_labels == ["r", "x_p", "p_A", "p_B", "p_L"]        # p_L: the scheduling signal
@@ -51,7 +51,7 @@ def test_interface_and_units(setup):
 @pytest.mark.parametrize("i, j", [(0, 0), (1, 1), (2, 0)])
 def test_at_rest_at_a_grid_point_it_holds_the_trimmed_opening(setup, i, j):
     """z = 0 at a grid point's trim: u_v is the opening that holds the plant there (trim, independent)."""
-    plant, grid, gd = setup
+    plant, grid, gd, _ = setup
     x_p, p_L = gd.coords[0][i], gd.coords[1][j]
     op = sd.trim(plant, x_p, p_L=p_L)
     for method in ("pid", "lqi"):
@@ -66,7 +66,7 @@ def test_at_rest_at_a_grid_point_it_holds_the_trimmed_opening(setup, i, j):
 def test_between_grid_points_the_gains_interpolate_and_the_trims_are_held(setup):
     """At x_p between two positions: D and the trimmed opening interpolated linearly, the signal
     trims w0 of the nearest grid point (the rule of the sampled schedule), written out here."""
-    plant, grid, gd = setup
+    plant, grid, gd, _ = setup
     mg = gd["pid"]
     x = 0.2                                              # between 0.1 and 0.25, nearer 0.25
     t = (x - 0.1) / 0.15
@@ -74,32 +74,32 @@ def test_between_grid_points_the_gains_interpolate_and_the_trims_are_held(setup)
     u0 = mg.u_offset + np.einsum("abj,abj->ab", mg.Dd[..., 0, :], mg.w0)     # trimmed openings
     D = (1 - t) * mg.D[0, j, 0] + t * mg.D[1, j, 0]
     w0 = mg.w0[1, j]                                     # nearest grid point: x_p = 0.25
-    w = np.array([x + 1e-3, x, 6e6, 6e6])                # r, x_p, p_A, p_B (p_L = 0 on this column)
-    w[3] = w[2]                                          # p_A = p_B ... keep p_L = p_A - alpha p_B at 0
-    w[3] = w[2] / plant.area_ratio
+    w = np.array([x + 1e-3, x, 6e6, 6e6 / plant.area_ratio])   # r, x_p, p_A, p_B: p_L = 0, this column
     expected = (1 - t) * u0[0, j] + t * u0[1, j] + D @ (w - w0)
     K = sd.scheduled_iosystem(gd, "pid")
     got = K.output(0.0, np.zeros(K.nstates), [*w, w[2] - plant.area_ratio * w[3]])[0]
     assert got == pytest.approx(expected, rel=1e-12, abs=1e-12)
 
 
-def _sampled_and_continuous(plant, gd, method, x_start):
+def _sampled_and_continuous(plant, gd, method, x_start, step=STEP, duration=DURATION, anti_windup=True):
     from servo_design.stages import schedule_filter
     tau = schedule_filter(gd, method)
     K = sd.scheduled_iosystem(gd, method, filter_tau=tau)
+    if not anti_windup:
+        K.Aw = np.zeros_like(K.Aw)
     G = plant.to_iosystem(outputs=("x_p", "p_A", "p_B", "p_L"))
     loop = ct.interconnect([G, K], inplist=["r", "F_ext"], outlist=["x_p", "u_v"])
     x0, _, conv = rest_state(plant, x_start, plant.load.force)
     assert conv
-    T = np.linspace(0.0, DURATION, 801)
-    U = np.vstack([np.full_like(T, x_start + STEP), np.full_like(T, plant.load.force)])
+    T = np.linspace(0.0, duration, 801)
+    U = np.vstack([np.full_like(T, x_start + step), np.full_like(T, plant.load.force)])
     res = ct.input_output_response(loop, T, U, X0=[x0, K.initial_state(x0[2] - plant.area_ratio * x0[3])],
                                    solve_ivp_method="LSODA",
                                    solve_ivp_kwargs={"rtol": 1e-6, "atol": 1e-9, "max_step": 1e-3})
     assert res.success
     sim = sd.simulate(plant, sd.schedule(gd, method, filter_tau=tau),
-                      sd.make_scenario("step", start=x_start, size=STEP, duration=DURATION))
-    return T, res.outputs[0] - x_start, sim.t, sim.x[:, 0] - x_start, sim.u
+                      sd.make_scenario("step", start=x_start, size=step, duration=duration))
+    return T, res.outputs[0] - x_start, sim.t, sim.x[:, 0] - x_start, sim.u, res.outputs[1]
 
 
 def _linear_difference(grid, gd, method, i, j, lag):
@@ -137,8 +137,8 @@ def test_closed_loop_with_the_plant_follows_the_sampled_law(setup, method, x_sta
     closely, with 50 % for what the linearization leaves out (friction, the valve's curve, the
     schedule moving during the step). So must the final value and the peak, unshifted.
     """
-    plant, grid, gd = setup
-    T, x_ct, t_s, x_s, u_s = _sampled_and_continuous(plant, gd, method, x_start)
+    plant, grid, gd, _ = setup
+    T, x_ct, t_s, x_s, u_s, _ = _sampled_and_continuous(plant, gd, method, x_start)
     d = int(gd[method].info["computation_delay"])
     lag = (d + 0.5) * gd.specs.sample_time
     lin_err, lin_final, lin_peak = _linear_difference(grid, gd, method, i, 0, lag)
@@ -151,3 +151,35 @@ def test_closed_loop_with_the_plant_follows_the_sampled_law(setup, method, x_sta
     assert abs(x_ct.max() - x_s.max()) / STEP < 1.5 * lin_peak
     assert np.abs(u_s).max() < gd.specs.valve_command_limit      # small step: linear valve range
     assert x_s[-1] > 0.5 * STEP                                  # and it does move towards the target
+
+
+def test_a_saturating_step_winds_up_as_little_as_the_sampled_law(setup):
+    """A 100 mm step saturates the valve for about a third of 0.3 s: the continuous
+    back-calculation (rate a / T_s) ends where the sampled law's does, the law without it
+    far off (its integrator winds up). While saturated both command the valve limit; the
+    sampled law leaves saturation up to (d + 1/2) T_s later, the piston then at most at its
+    full-opening speed: the final positions may differ by twice v_max (d + 1/2) T_s."""
+    plant, grid, gd, cfg = setup
+    step, duration = 0.1, 0.3
+    T, x_ct, t_s, x_s, u_s, u_ct = _sampled_and_continuous(plant, gd, "pid", 0.15, step, duration)
+    sat_ct = np.mean(np.abs(u_ct) >= gd.specs.valve_command_limit)
+    sat_s = np.mean(np.abs(u_s) >= gd.specs.valve_command_limit)
+    assert 0.2 < sat_s < 0.5 and abs(sat_ct - sat_s) < 0.02
+    lag = (gd["pid"].info["computation_delay"] + 0.5) * gd.specs.sample_time
+    tol = 2 * cfg.derived()["v_max_extend"] * lag
+    print(f"final: continuous {x_ct[-1] * 1e3:.2f} mm, sampled {x_s[-1] * 1e3:.2f} mm (tolerance {tol * 1e3:.2f} mm)")
+    assert abs(x_ct[-1] - x_s[-1]) < tol
+    x_wound = _sampled_and_continuous(plant, gd, "pid", 0.15, step, duration, anti_windup=False)[1]
+    assert abs(x_wound[-1] - x_s[-1]) > 10 * tol
+
+
+def test_plant_iosystem_gives_the_valve_states_and_units(setup):
+    plant = setup[0]
+    P = plant.to_iosystem(outputs=("x_p", "x_v", "p_L"))
+    x = np.array([0.2, 0.01, 8e6, 4e6, 0.3, -2.0])
+    y = P.output(0.0, x, [0.0, 0.0])
+    np.testing.assert_array_equal(y, [0.2, 0.3, 8e6 - plant.area_ratio * 4e6])
+    assert P.signal_units == {"x_p": "m", "v_p": "m/s", "p_A": "Pa", "p_B": "Pa", "x_v": "-", "v_v": "1/s",
+                              "u_v": "-", "F_ext": "N", "p_L": "Pa"}
+    with pytest.raises(ValueError, match="outputs: 'q_A'"):
+        plant.to_iosystem(outputs=("q_A",))
