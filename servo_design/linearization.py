@@ -47,8 +47,24 @@ SIGNAL_UNITS = {"x_p": "m", "v_p": "m/s", "p_A": "Pa", "p_B": "Pa", "p_L": "Pa",
                 "x_v": "-", "v_v": "1/s", "u_v": "-", "F_ext": "N", "r": "m"}
 
 
-def signal_unit(name: str) -> str:
-    """SI unit of a signal or state name (:data:`SIGNAL_UNITS`; line and supply nodes by their prefix)."""
+#: A hydraulic motor's own names of the generic signals: its "position" x_p is the shaft angle,
+#: its "force" a torque. The API names a motor's signals so on request (``ss(names="motor")``);
+#: the generic names stay valid everywhere.
+MOTOR_NAMES = {"x_p": "theta", "v_p": "omega", "F_ext": "T_ext", "F_L": "T_L"}
+#: SI units of the signals that differ on a motor (under either name).
+MOTOR_UNITS = {"x_p": "rad", "v_p": "rad/s", "F_ext": "N*m", "F_L": "N*m", "r": "rad"}
+
+
+def signal_unit(name: str, motor: bool = False) -> str:
+    """SI unit of a signal or state name (:data:`SIGNAL_UNITS`; line and supply nodes by their prefix).
+
+    ``motor``: of a hydraulic motor's signal (:data:`MOTOR_UNITS`; its names of
+    :data:`MOTOR_NAMES` accepted too).
+    """
+    if motor:
+        name = {v: k for k, v in MOTOR_NAMES.items()}.get(name, name)
+        if name in MOTOR_UNITS:
+            return MOTOR_UNITS[name]
     if name in SIGNAL_UNITS:
         return SIGNAL_UNITS[name]
     if name.startswith("p"):
@@ -255,9 +271,29 @@ def _model_response(A, B, C, D, scaling: Scaling, omega, i_in: int, i_out: int) 
     return g * scaling.y[i_out] / scaling.u[i_in]
 
 
+class _Signals:
+    """Signal names and units of a linear model (``inputs``, ``outputs``, ``states``, ``motor``)."""
+
+    @property
+    def signal_names(self) -> dict[str, str]:
+        """Generic signal name -> the plant's own (a motor's ``theta``, ``omega``, ``T_ext``, ``T_L``)."""
+        names = (*self.inputs, *self.outputs, *self.states)
+        return {s: MOTOR_NAMES.get(s, s) if self.motor else s for s in names}
+
+    @property
+    def signal_units(self) -> dict[str, str]:
+        """Generic signal name -> SI unit (a motor's angle in rad, its torques in N*m)."""
+        return {s: signal_unit(s, self.motor) for s in (*self.inputs, *self.outputs, *self.states)}
+
+    def _labels(self, names: str) -> dict[str, str]:
+        if names not in ("generic", "motor"):
+            raise ValueError(f"names = {names!r}: expected 'generic' or 'motor'")
+        return self.signal_names if names == "motor" else {s: s for s in self.signal_names}
+
+
 # --------------------------------------------------------------------------- one point
 @dataclass
-class LinearModel:
+class LinearModel(_Signals):
     """Linearization of the plant at one operating point (SI matrices, scaling carried along).
 
     Attributes
@@ -276,6 +312,9 @@ class LinearModel:
     friction : str
     kind : str
         "full" or "thesis".
+    motor : bool
+        Of a hydraulic motor: x_p is the shaft angle [rad], v_p its speed [rad/s], F_ext
+        and F_L torques [N*m] (:attr:`signal_units`; their own names :attr:`signal_names`).
     """
 
     A: np.ndarray
@@ -291,8 +330,10 @@ class LinearModel:
     friction: str = "viscous"
     kind: str = "full"
     hysteresis: str = "ignore"
+    motor: bool = False
 
-    def ss(self, name: str = "lin", scaled: bool = False) -> "control.StateSpace":  # noqa: F821
+    def ss(self, name: str = "lin", scaled: bool = False,
+           names: str = "generic") -> "control.StateSpace":  # noqa: F821
         """python-control ``StateSpace`` with named signals; inputs and outputs always in SI.
 
         Parameters
@@ -305,22 +346,30 @@ class LinearModel:
             ones hold entries near 1e10), so ``ct.margin``, ``ct.lqr`` and ``ct.minreal`` on
             a loop built from it work without further scaling. A controller with SI inputs
             (``x_p`` [m], ``p_A`` [Pa], ...) closes the loop on it directly.
+        names : {"generic", "motor"}
+            Signal labels: the generic ones (``x_p``, ``v_p``, ``F_ext``, ...), or the plant's
+            own (:attr:`signal_names`: a motor's ``theta``, ``omega``, ``T_ext``; a cylinder's
+            are the generic ones).
 
         Returns
         -------
         control.StateSpace
-            With ``signal_units``: the unit of every input and output (and state) signal.
+            With ``signal_units``: the unit of every input and output (and state) signal,
+            under its label.
         """
         import control as ct
+        lab = self._labels(names)
         A, B, C = self.A, self.B, self.C
-        states = list(self.states)
+        states = [lab[s] for s in self.states]
         if scaled:
             tx = self.scaling.x
             A, B, C = A * tx[None, :] / tx[:, None], B / tx[:, None], C * tx[None, :]
             states = [s + "_s" for s in states]
-        sys = ct.ss(A, B, C, self.D, states=states, inputs=list(self.inputs), outputs=list(self.outputs), name=name)
-        sys.signal_units = {**{s: signal_unit(s) for s in self.inputs}, **{s: signal_unit(s) for s in self.outputs},
-                            **{s: ("-" if scaled else signal_unit(s0)) for s, s0 in zip(states, self.states)}}
+        units = self.signal_units
+        sys = ct.ss(A, B, C, self.D, states=states, inputs=[lab[s] for s in self.inputs],
+                    outputs=[lab[s] for s in self.outputs], name=name)
+        sys.signal_units = {**{lab[s]: units[s] for s in (*self.inputs, *self.outputs)},
+                            **{s: ("-" if scaled else units[s0]) for s, s0 in zip(states, self.states)}}
         return sys
 
     def response(self, omega, input: str = "u_v", output: str = "x_p") -> np.ndarray:
@@ -370,7 +419,7 @@ def linearize(plant, op: OperatingPointResult, *, outputs: Sequence[str] = ("x_p
     D = np.zeros((len(outputs), 2))
     sc = Scaling.from_plant(plant, outputs)
     return LinearModel(A, B, C, D, sc, plant.state_names, INPUTS, outputs, op, _metrics(plant, op, A, B, sc),
-                       friction, hysteresis=hysteresis)
+                       friction, hysteresis=hysteresis, motor=plant.is_motor)
 
 
 def thesis_zetas(plant, op: OperatingPointResult) -> np.ndarray:
@@ -434,7 +483,7 @@ AXES = {"load_pressures": "p_L", "load_forces": "F_ext", "velocities": "v_p"}
 
 
 @dataclass
-class LinearGrid:
+class LinearGrid(_Signals):
     """Linearizations over a grid positions x (load pressure | load force | velocity).
 
     Attributes
@@ -452,6 +501,8 @@ class LinearGrid:
     scaling : Scaling
     outputs : tuple of str
     friction : str
+    motor : bool
+        Of a hydraulic motor (units and names as :attr:`LinearModel.motor`).
     """
 
     A: np.ndarray
@@ -471,6 +522,7 @@ class LinearGrid:
     rows: dict = field(default_factory=dict)
     y0: np.ndarray | None = None
     row_trims: dict = field(default_factory=dict)
+    motor: bool = False
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
@@ -504,15 +556,17 @@ class LinearGrid:
         if not (-n_x <= i < n_x and -n_p <= j < n_p):
             raise ValueError(f"grid index ({i}, {j}): expected within shape {self.shape}")
 
-    def ss(self, i: int, j: int, scaled: bool = False) -> "control.StateSpace":  # noqa: F821
+    def ss(self, i: int, j: int, scaled: bool = False, names: str = "generic") -> "control.StateSpace":  # noqa: F821
         """``StateSpace`` of grid point (i, j) (see :meth:`LinearModel.ss`), built on first request.
 
-        ``scaled=True`` scales the states only; inputs and outputs stay in SI under their names.
+        ``scaled=True`` scales the states only; inputs and outputs stay in SI under their names
+        (``names="motor"``: a motor's own, :attr:`signal_names`).
         """
         self._check(i, j)
-        key = ("scaled" if scaled else "si", i % self.shape[0], j % self.shape[1])
+        self._labels(names)
+        key = ("scaled" if scaled else "si", i % self.shape[0], j % self.shape[1], names)
         if key not in self._cache:
-            self._cache[key] = self.model(i, j).ss(name=f"lin_{key[1]}_{key[2]}", scaled=scaled)
+            self._cache[key] = self.model(i, j).ss(name=f"lin_{key[1]}_{key[2]}", scaled=scaled, names=names)
         return self._cache[key]
 
     def model(self, i: int, j: int) -> LinearModel:
@@ -520,7 +574,8 @@ class LinearGrid:
         self._check(i, j)
         met = {k: v[i, j] for k, v in self.metrics.items()}
         return LinearModel(self.A[i, j], self.B[i, j], self.C[i, j], self.D[i, j], self.scaling, self.states,
-                           self.inputs, self.outputs, self.ops[i, j], met, self.friction, hysteresis=self.hysteresis)
+                           self.inputs, self.outputs, self.ops[i, j], met, self.friction, hysteresis=self.hysteresis,
+                           motor=self.motor)
 
     def nearest_index(self, x_p: float, q: float) -> tuple[int, int]:
         """Grid indices nearest to position ``x_p`` and second coordinate ``q``."""
@@ -543,7 +598,7 @@ class LinearGrid:
                 "outputs": np.array(self.outputs), "states": np.array(self.states), "inputs": np.array(self.inputs),
                 "friction": np.array(self.friction), "hysteresis": np.array(self.hysteresis),
                 "scale_x": self.scaling.x, "scale_u": self.scaling.u,
-                "scale_y": self.scaling.y}
+                "scale_y": self.scaling.y, "motor": np.array(self.motor)}
         data.update(self.ops.to_arrays("op_"))
         data.update({"m_" + k: np.asarray(v) for k, v in self.metrics.items()})
         np.savez_compressed(path, **data)
@@ -559,7 +614,8 @@ class LinearGrid:
                        scaling=Scaling(d["scale_x"], d["scale_u"], d["scale_y"]),
                        outputs=tuple(str(s) for s in d["outputs"]), friction=str(d["friction"]),
                        states=tuple(str(s) for s in d["states"]), inputs=tuple(str(s) for s in d["inputs"]),
-                       hysteresis=str(d["hysteresis"]) if "hysteresis" in d.files else "ignore")
+                       hysteresis=str(d["hysteresis"]) if "hysteresis" in d.files else "ignore",
+                       motor=bool(d["motor"]) if "motor" in d.files else False)
 
     def save_mat(self, path, extra: dict | None = None) -> None:
         """MATLAB/Octave export: A, B, C, D (n_x, n_p, ., .), grid vectors, signal names, key metrics.
@@ -638,7 +694,8 @@ def linearize_grid(plant, positions, *, load_pressures=None, load_forces=None, v
                       outputs, friction, states=plant.state_names, hysteresis=hysteresis,
                       rows=signal_rows(plant), y0=_outputs_at(plant, ops.x, outputs),
                       row_trims={k: v[..., 0] for k, v in ((o, _outputs_at(plant, ops.x, (o,)))
-                                                          for o in ("p_L", "F_L", "p_S"))})
+                                                          for o in ("p_L", "F_L", "p_S"))},
+                      motor=plant.is_motor)
 
 
 def _outputs_at(plant, x, outputs) -> np.ndarray:

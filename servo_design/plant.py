@@ -849,5 +849,5 @@ class HydraulicServoPlant:
                        outputs=list(outputs), name=name)
         from .linearization import signal_unit
         sys.signal_units = dict(zip(self.state_names, self.state_units))
-        sys.signal_units.update({s: signal_unit(s) for s in (*INPUTS, *outputs) if s not in sys.signal_units})
+        sys.signal_units.update({s: signal_unit(s, self.is_motor) for s in (*INPUTS, *outputs)})
         return sys

@@ -59,7 +59,7 @@ class ScheduledIOSystem(_NLSys):
         SI unit of every input and output (and of the state ``p_L_f``; the states z have none).
     """
 
-    def __init__(self, table: DiscreteController, aw: np.ndarray, name: str):
+    def __init__(self, table: DiscreteController, aw: np.ndarray, name: str, motor: bool = False):
         self.table = table
         self.Aw = np.asarray(aw, float)
         self.u_limit = float(table.u_limit)
@@ -83,7 +83,7 @@ class ScheduledIOSystem(_NLSys):
         self._i_pl = ins.index("p_L") if filt else None
         states = [f"z{k}" for k in range(self._nz)] + (["p_L_f"] if filt else [])
         super().__init__(self._update, self._output, inputs=ins, outputs=["u_v"], states=states, name=name)
-        self.signal_units = {s: signal_unit(s) for s in ins + ["u_v"]}
+        self.signal_units = {s: signal_unit(s, motor) for s in ins + ["u_v"]}
         if filt:
             self.signal_units["p_L_f"] = "Pa"
 
@@ -167,4 +167,4 @@ def scheduled_iosystem(grid_design: GridDesign, method: str, filter_tau: float =
                                u_offset=u0 - np.einsum("abj,abj->ab", mg.D[..., 0, :], w0),
                                info=dict(info, computation_delay=0))
     table = schedule(dataclasses.replace(grid_design, methods={method: mg_c}), method, filter_tau=filter_tau)
-    return ScheduledIOSystem(table, aw, name or f"{method}_ct")
+    return ScheduledIOSystem(table, aw, name or f"{method}_ct", motor=bool(getattr(grid_design.grid, "motor", False)))
