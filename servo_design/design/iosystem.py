@@ -167,4 +167,7 @@ def scheduled_iosystem(grid_design: GridDesign, method: str, filter_tau: float =
                                u_offset=u0 - np.einsum("abj,abj->ab", mg.D[..., 0, :], w0),
                                info=dict(info, computation_delay=0))
     table = schedule(dataclasses.replace(grid_design, methods={method: mg_c}), method, filter_tau=filter_tau)
-    return ScheduledIOSystem(table, aw, name or f"{method}_ct", motor=bool(getattr(grid_design.grid, "motor", False)))
+    motor = bool(getattr(grid_design.grid, "motor", False))
+    K = ScheduledIOSystem(table, aw, name or f"{method}_ct", motor=motor)
+    K.signal_units["r"] = signal_unit(grid_design.specs.controlled, motor)    # the reference of the loop's signal
+    return K
