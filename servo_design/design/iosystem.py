@@ -21,23 +21,18 @@ from __future__ import annotations
 
 import dataclasses
 
+import control as ct
 import numpy as np
 
 from ..controller import DiscreteController
 from ..linearization import signal_unit
 from .schedule import GridDesign, schedule
 
-try:
-    import control as ct
-    _NLSys = ct.NonlinearIOSystem
-except ImportError:  # pragma: no cover - python-control is a dependency
-    ct, _NLSys = None, object
-
 #: Signals the controller may read that a plant's ``to_iosystem`` outputs carry under the same name.
 PLANT_SIGNALS = ("x_p", "v_p", "p_A", "p_B", "p_L", "F_L", "x_v", "v_v")
 
 
-class ScheduledIOSystem(_NLSys):
+class ScheduledIOSystem(ct.NonlinearIOSystem):
     """A continuous-time scheduled controller (a ``control.NonlinearIOSystem``), see the module docstring.
 
     States ``z0 .. z{n-1}`` (deviation from each grid point's trim: zero is the trim) and, with
