@@ -3,7 +3,7 @@
 References: the trimmed valve opening of :func:`servo_design.trim` (the controller at rest at a
 grid point's trim), the interpolation rule written out in the test (between points), and the
 sampled law run by :func:`servo_design.simulate` on the compiled plant (closed loop).
-Budget: ~20 s in all (design ~2 s; five ``ct.input_output_response`` runs of 0.2-0.3 s, ~2 s each).
+Budget: ~15 s in all (design ~2 s; five ``ct.input_output_response`` runs of 0.2-0.3 s, 1-2 s each).
 """
 from __future__ import annotations
 
@@ -95,7 +95,7 @@ def _sampled_and_continuous(plant, gd, method, x_start, step=STEP, duration=DURA
     U = np.vstack([np.full_like(T, x_start + step), np.full_like(T, plant.load.force)])
     res = ct.input_output_response(loop, T, U, X0=[x0, K.initial_state(x0[2] - plant.area_ratio * x0[3])],
                                    solve_ivp_method="LSODA",
-                                   solve_ivp_kwargs={"rtol": 1e-6, "atol": 1e-9, "max_step": 1e-3})
+                                   solve_ivp_kwargs={"rtol": 1e-6, "atol": 1e-9})
     assert res.success
     sim = sd.simulate(plant, sd.schedule(gd, method, filter_tau=tau),
                       sd.make_scenario("step", start=x_start, size=step, duration=duration))

@@ -24,7 +24,7 @@ import dataclasses
 import control as ct
 import numpy as np
 
-from ..controller import DiscreteController
+from ..controller import DiscreteController, grid_weights
 from ..linearization import signal_unit
 from .schedule import GridDesign, schedule
 
@@ -77,27 +77,41 @@ class ScheduledIOSystem(ct.NonlinearIOSystem):
                        for s, on in zip(table.schedule, live)]
         self._i_pl = ins.index("p_L") if filt else None
         states = [f"z{k}" for k in range(self._nz)] + (["p_L_f"] if filt else [])
+        self._stack = np.concatenate([np.concatenate([table.Ad, table.Bd], axis=-1),
+                                      np.concatenate([table.Cd, table.Dd], axis=-1)], axis=-2)
+        self._last = None
         super().__init__(self._update, self._output, inputs=ins, outputs=["u_v"], states=states, name=name)
         self.signal_units = {s: signal_unit(s, motor) for s in ins + ["u_v"]}
         if filt:
             self.signal_units["p_L_f"] = "Pa"
 
     def _law_at(self, x, u):
-        """(matrices at the current schedule, w, z, u_c, u_s)."""
-        nz = self._nz
+        """(dz/dt, u_s) at state x and inputs u: the law at the current schedule.
+
+        The tables as one stacked array ``[[A, B], [C, D]]`` per node, interpolated with the
+        weights of :func:`~servo_design.controller.grid_weights` (the rule of
+        :meth:`DiscreteController.matrices_at`). python-control evaluates the output
+        several times at one (x, u) while it resolves the interconnection: the last
+        result is kept.
+        """
+        key = (x.tobytes(), u.tobytes())
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        nz, tab = self._nz, self.table
         sigma = [x[nz] if i is None else 0.0 if i < 0 else u[i] for i in self._sched]
-        A, B, C, D = self.table.matrices_at(sigma)
-        w = u[self._law]
-        if self._one:
-            w = np.append(w, 1.0)
-        z = x[:nz]
-        uc = float(self.table.u_offset + (C @ z + D @ w)[0])
-        return A, B, w, z, uc, min(max(uc, -self.u_limit), self.u_limit)
+        idx, wts = grid_weights(tab.schedule_grid, np.asarray(sigma, float))
+        S = sum(wt * self._stack[i] for i, wt in zip(idx, wts) if wt != 0.0)
+        v = np.concatenate([x[:nz], u[self._law], [1.0] if self._one else []])
+        out = S @ v
+        uc = float(tab.u_offset + out[nz])
+        us = min(max(uc, -self.u_limit), self.u_limit)
+        dz = out[:nz] + self.Aw * (us - uc)
+        self._last = (key, (dz, us))
+        return dz, us
 
     def _update(self, t, x, u, params):
         x, u = np.asarray(x, float), np.asarray(u, float)
-        A, B, w, z, uc, us = self._law_at(x, u)
-        dz = A @ z + B @ w + self.Aw * (us - uc)
+        dz = self._law_at(x, u)[0].copy()
         if self._i_pl is None:
             return dz
         return np.append(dz, (u[self._i_pl] - x[self._nz]) / self.schedule_tau)
