@@ -16,6 +16,7 @@ over each sample interval (slow; reference solutions).
 from __future__ import annotations
 
 import time
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -169,7 +170,33 @@ def _pack_controller(controller: DiscreteController):
     return S, axes, axis_off, strides, sched_idx, in_idx, aw
 
 
+_PACKS: dict = {}
+
+
+def _controller_pack(controller: DiscreteController):
+    """:func:`_pack_controller` of ``controller``, kept per controller object.
+
+    A design's controller is simulated over many scenarios and points; packing its tables
+    costs about as much as the Python around a short run. The controller is a frozen
+    dataclass whose arrays nothing writes to after construction, so the object identity
+    (checked through a weak reference, not just ``id``, which a dead object's successor may
+    reuse) is the key.
+    """
+    entry = _PACKS.get(id(controller))
+    if entry is not None and entry[0]() is controller:
+        return entry[1]
+    pack = _pack_controller(controller)
+    if len(_PACKS) > 256:
+        _PACKS.clear()
+    try:
+        _PACKS[id(controller)] = (weakref.ref(controller), pack)
+    except TypeError:              # (a controller-like object without weak references: not kept)
+        pass
+    return pack
+
+
 _IDEAL_SENSOR = Sensor().arrays()
+_NO_NOISE = np.zeros((1, len(SIGNALS)))       # one row for every sample (the kernel only reads it)
 
 
 def simulate(plant: HydraulicServoPlant, controller: DiscreteController, scenario: Scenario, *,
@@ -243,21 +270,20 @@ def simulate(plant: HydraulicServoPlant, controller: DiscreteController, scenari
         atol = np.broadcast_to(np.asarray(atol, float), (n_x,)).copy()
         if not (atol > 0).all():
             raise ValueError(f"atol = {atol!r}: expected > 0 for every state")
+    noise = _NO_NOISE
     if sensor is None:
         gain, std, quant = _IDEAL_SENSOR
-        noise = np.zeros((t.size, len(SIGNALS)))
     else:
         gain, std, quant = sensor.arrays()
         if (std > 0).any():     # noise pre-drawn per sample: reproducible whatever the integrator does
             noise = np.random.default_rng(seed).standard_normal((t.size, len(SIGNALS))) * std
-        else:
-            noise = np.zeros((t.size, len(SIGNALS)))
-    pack = _pack_controller(controller)
+    pack = _controller_pack(controller)
     z0 = (np.zeros(controller.n_states) if controller.z0 is None
           else np.asarray(controller.z0, float).reshape(controller.n_states).copy())
-    X = np.zeros((t.size, n_x))
-    U_cmd, U_sat = np.zeros(t.size), np.zeros(t.size)
+    X = np.empty((t.size, n_x))              # (the kernel writes every row it reports)
+    U_cmd, U_sat = np.empty(t.size), np.empty(t.size)
     stats = np.zeros(3, dtype=np.int64)
+    ext = np.zeros(4)
     t_wall = time.perf_counter()
     args = (th, x0, t, r, rdot, fext, z0, *pack[:6], float(controller.u_offset), float(controller.u_limit),
             pack[6], gain, noise, quant)
@@ -266,11 +292,12 @@ def simulate(plant: HydraulicServoPlant, controller: DiscreteController, scenari
     if method == "rosenbrock":
         grp, cols = _jacobian_groups(plant, x0, float(fext[0])) if n_x > 6 else (_NO_IDX, _NO_COLS)
         n_rec, status, t_fail = _k.run_closed_loop(*args, float(rtol), atol, min(ts, 1e-5), int(max_steps),
-                                                   int(jac_max_age), X, U_cmd, U_sat, stats, sched_a, grp, cols)
+                                                   int(jac_max_age), X, U_cmd, U_sat, stats, sched_a, grp, cols, ext)
         message = _k.STATUS_TEXT.get(int(status), str(status))
     else:
         n_rec, status, t_fail, message = _run_scipy(method, *args, float(rtol), atol, int(max_steps),
                                                     X, U_cmd, U_sat, stats, sched_a)
+        _k.trace_extremes(X, U_cmd, n_rec, float(controller.u_limit), ext)
     wall = time.perf_counter() - t_wall
     failed = status != 0
     if failed:
@@ -289,17 +316,16 @@ def simulate(plant: HydraulicServoPlant, controller: DiscreteController, scenari
     xr = X[sl]
     res = SimulationResult(t=t[sl], x=xr, u_cmd=U_cmd[sl], u=U_sat[sl], r=r[sl], r_dot=rdot[sl],
                            F_ext=fext[sl], warnings=warnings, info=info, theta=th)
-    # the flags of the metrics, cheaply (the full metrics are computed on demand)
+    # the flags of the metrics, cheaply from the extremes the kernel kept (the full metrics are computed
+    # on demand): ext = (min x_p, max x_p, min of p_A and p_B, samples with |u_cmd| beyond the limit)
     if not info["is_motor"]:
-        xp = xr[:, 0]
-        if xp.min() < 0.0 or xp.max() > stroke:
+        if ext[0] < 0.0 or ext[1] > stroke:
             warnings.append("piston reached an end stop")
     # the plant stops an emptied chamber at the vapour pressure (bulk modulus collapsing over the cavitation
     # band above it), so "below the vapour pressure" never happens: entering the band is the flag
-    if xr[:, 2:4].min() + P_ATM < info["vapour_pressure"] + info["cavitation_width"]:
+    if ext[2] + P_ATM < info["vapour_pressure"] + info["cavitation_width"]:
         warnings.append("a chamber pressure reached the vapour pressure (cavitation)")
-    sat = (np.count_nonzero(np.abs(res.u_cmd[:-1]) > info["u_limit"] * (1.0 + 1e-12)) / (n_rec - 1)
-           if n_rec > 1 else 0.0)
+    sat = ext[3] / (n_rec - 1) if n_rec > 1 else 0.0
     if sat > 0.5:
         warnings.append(f"valve command saturated {100 * sat:.0f} % of the time")
     return res
@@ -392,7 +418,7 @@ def _run_scipy(method, th, x0, t, r, rdot, fext, z0, S, axes, axis_off, strides,
     n = t.size
     for k in range(n):
         X[k] = x
-        _k.measure(x, r[k], rdot[k], alpha, gain, noise[k], quant, meas, th)
+        _k.measure(x, r[k], rdot[k], alpha, gain, noise[k if noise.shape[0] > 1 else 0], quant, meas, th)
         _k.filter_scheduling(meas, pf, sched_a, k == 0)
         uc, us = _k.controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_off, u_lim, aw, M)
         U_cmd[k], U_sat[k] = uc, us

@@ -596,11 +596,13 @@ def filter_scheduling(meas, state, a, first):
 @njit(cache=True, error_model="numpy")
 def run_closed_loop(th, x0, t, r, rdot, fext, z0, S, axes, axis_off, strides, sched_idx, in_idx,
                     u_off, u_lim, aw, gain, noise, quant, rtol, atol, h0, max_steps, jac_max_age,
-                    X, U_cmd, U_sat, stats, sched_a, grp, cols):
+                    X, U_cmd, U_sat, stats, sched_a, grp, cols, ext):
     """Run the sampled loop over the sample instants ``t`` (N + 1 points).
 
     At each ``t[k]``: measure, run the controller, record; then integrate the
     plant to ``t[k+1]`` with the saturated command and ``fext[k]`` held (ZOH).
+    ``noise`` has a row per sample, or one row for all. ``ext`` (4,) receives the
+    extremes of the recorded trace (:func:`trace_extremes`).
 
     Returns
     -------
@@ -626,7 +628,7 @@ def run_closed_loop(th, x0, t, r, rdot, fext, z0, S, axes, axis_off, strides, sc
     for k in range(n):
         for i in range(x.shape[0]):
             X[k, i] = x[i]
-        measure(x, r[k], rdot[k], alpha, gain, noise[k], quant, meas, th)
+        measure(x, r[k], rdot[k], alpha, gain, noise[k if noise.shape[0] > 1 else 0], quant, meas, th)
         filter_scheduling(meas, pf, sched_a, k == 0)
         uc, us = _controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_off, u_lim, aw, M,
                                   ipos, tpos, zn)
@@ -645,11 +647,32 @@ def run_closed_loop(th, x0, t, r, rdot, fext, z0, S, axes, axis_off, strides, sc
         u_prev = us
         f_prev = fext[k]
         if status != 0:
+            trace_extremes(X, U_cmd, k + 1, u_lim, ext)
             return k + 1, status, tr
         for i in range(x.shape[0]):
             if not np.isfinite(x[i]):
+                trace_extremes(X, U_cmd, k + 1, u_lim, ext)
                 return k + 1, NOT_FINITE, t[k + 1]
+    trace_extremes(X, U_cmd, n, u_lim, ext)
     return n, 0, t[n - 1]
+
+
+@njit(cache=True, error_model="numpy")
+def trace_extremes(X, U_cmd, n_rec, u_lim, ext):
+    """ext = (min x_p, max x_p, min of p_A and p_B, count of |u_cmd| > u_lim (1 + 1e-12)) over
+    the first ``n_rec`` samples (the command of the last one, which nothing holds, not counted)."""
+    ext[0] = np.inf
+    ext[1] = -np.inf
+    ext[2] = np.inf
+    n_sat = 0
+    lim = u_lim * (1.0 + 1e-12)
+    for k in range(n_rec):
+        ext[0] = min(ext[0], X[k, 0])
+        ext[1] = max(ext[1], X[k, 0])
+        ext[2] = min(ext[2], min(X[k, 2], X[k, 3]))
+        if k < n_rec - 1 and abs(U_cmd[k]) > lim:
+            n_sat += 1
+    ext[3] = n_sat
 
 
 # --- cache safety ---------------------------------------------------------------------------
@@ -676,7 +699,8 @@ def _key_caches_on_dependencies() -> str:
     fp = _source_fingerprint(_dependency_sources())
     for fn in (rhs_into, _rhs_rows, jac_into, _jac_forward, _jac_grouped, _lu, _solve, _lu6, _solve6, new_workspace,
                integrate_interval, measure,
-               _axis_position, controller_step, _controller_step, filter_scheduling, run_closed_loop):
+               _axis_position, controller_step, _controller_step, filter_scheduling, run_closed_loop,
+               trace_extremes):
         cache = getattr(fn, "_cache", None)
         try:
             orig = cache._index_key
