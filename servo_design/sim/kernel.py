@@ -15,7 +15,9 @@ autonomous between samples (held valve command and force), so the ``T``
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from ..plant import (A_A, A_B, JAC_INDEX, K_V, N_THETA, SCALE0, W_V, environment_force, extended_rhs,
                      plant_derivatives, plant_jacobian_entries)
@@ -32,6 +34,27 @@ _D = 1.0 / (2.0 + np.sqrt(2.0))
 _E32 = 6.0 + np.sqrt(2.0)
 N_SIGNALS = 12  # r, r_dot, x_p, v_p, p_A, p_B, p_L, x_v, v_v, F_L, p_L_f, one (controller.SIGNALS)
 I_PL, I_PLF = 6, 10
+
+
+@intrinsic
+def _borrowed(typingctx, arr):
+    """The array ``arr`` without its owner (meminfo): a view that takes no part in reference counting.
+
+    numba counts references to every array passed to a compiled function or sliced from one, each
+    an atomic (``lock``-prefixed) increment and decrement; the plant functions take ``theta`` and
+    the integrator its work arrays at every call, which made these about an eighth of the run
+    time. A borrowed view skips them (its null owner is tested and left alone). Only for arrays
+    whose owner outlives every use of the view: the parameters of the running compiled function.
+    """
+    if not isinstance(arr, types.Array):
+        return None
+
+    def codegen(context, builder, sig, args):
+        a = cgutils.create_struct_proxy(sig.args[0])(context, builder, value=args[0])
+        a.meminfo = cgutils.get_null_value(a.meminfo.type)
+        a.parent = cgutils.get_null_value(a.parent.type)
+        return a._getvalue()
+    return arr(arr), codegen
 
 
 @njit(cache=True, error_model="numpy")
@@ -608,17 +631,33 @@ def run_closed_loop(th, x0, t, r, rdot, fext, z0, S, axes, axis_off, strides, sc
     -------
     (n_recorded, status, t_fail) : (int, int, float)
     """
-    n = t.shape[0]
     x = x0.copy()
     z = z0.copy()
+    V, J, W, piv, st, F = new_workspace(x.shape[0])
+    return _sampled_loop(th, x, t, r, rdot, fext, z, S, axes, axis_off, strides, sched_idx, in_idx,
+                         u_off, u_lim, aw, gain, noise, quant, rtol, atol, h0, max_steps, jac_max_age,
+                         X, U_cmd, U_sat, stats, sched_a, grp, cols, ext, np.empty(N_SIGNALS), np.empty(S.shape[1:]),
+                         np.zeros(sched_idx.shape[0], dtype=np.int64), np.zeros(sched_idx.shape[0]),
+                         np.zeros(z.shape[0]), np.zeros(1), V, J, W, piv, st, F)
+
+
+@njit(cache=True, error_model="numpy")
+def _sampled_loop(th, x, t, r, rdot, fext, z, S, axes, axis_off, strides, sched_idx, in_idx,
+                  u_off, u_lim, aw, gain, noise, quant, rtol, atol, h0, max_steps, jac_max_age,
+                  X, U_cmd, U_sat, stats, sched_a, grp, cols, ext, meas, M, ipos, tpos, zn, pf, V, J, W, piv, st, F):
+    """The loop of :func:`run_closed_loop`, on borrowed views of its arrays (x, z and the work
+    arrays, which it owns, included): every owner is a parameter, alive for the whole call."""
+    th, x, t, r, rdot, fext, z = (_borrowed(th), _borrowed(x), _borrowed(t), _borrowed(r), _borrowed(rdot),
+                                  _borrowed(fext), _borrowed(z))
+    S, axes, axis_off, strides = _borrowed(S), _borrowed(axes), _borrowed(axis_off), _borrowed(strides)
+    sched_idx, in_idx, aw, gain = _borrowed(sched_idx), _borrowed(in_idx), _borrowed(aw), _borrowed(gain)
+    noise, quant, atol, X, U_cmd = _borrowed(noise), _borrowed(quant), _borrowed(atol), _borrowed(X), _borrowed(U_cmd)
+    U_sat, stats, grp, cols, ext = _borrowed(U_sat), _borrowed(stats), _borrowed(grp), _borrowed(cols), _borrowed(ext)
+    meas, M, ipos, tpos, zn, pf = (_borrowed(meas), _borrowed(M), _borrowed(ipos), _borrowed(tpos), _borrowed(zn),
+                                   _borrowed(pf))
+    ws = (_borrowed(V), _borrowed(J), _borrowed(W), _borrowed(piv), _borrowed(st), _borrowed(F))
+    n = t.shape[0]
     alpha = th[A_B] / th[A_A]
-    meas = np.empty(N_SIGNALS)
-    M = np.empty(S.shape[1:])
-    ipos = np.zeros(sched_idx.shape[0], dtype=np.int64)
-    tpos = np.zeros(sched_idx.shape[0])
-    zn = np.zeros(z.shape[0])
-    ws = new_workspace(x.shape[0])
-    pf = np.zeros(1)
     h = h0
     u_prev = 0.0
     f_prev = 0.0
@@ -700,7 +739,7 @@ def _key_caches_on_dependencies() -> str:
     for fn in (rhs_into, _rhs_rows, jac_into, _jac_forward, _jac_grouped, _lu, _solve, _lu6, _solve6, new_workspace,
                integrate_interval, measure,
                _axis_position, controller_step, _controller_step, filter_scheduling, run_closed_loop,
-               trace_extremes):
+               _sampled_loop, trace_extremes):
         cache = getattr(fn, "_cache", None)
         try:
             orig = cache._index_key
