@@ -474,7 +474,8 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
                 x[i] = V[7, i]
                 V[0, i] = V[2, i]
             st[0] += 1.0
-            fac = 5.0 if err == 0.0 else min(5.0, 0.8 / np.cbrt(err))
+            # (0.8 / cbrt(err) >= 5 for err <= 0.16^3: the cube root only where it sets the factor)
+            fac = 5.0 if err <= 0.004096 else min(5.0, 0.8 / np.cbrt(err))
             h = h * fac
             if last:
                 # a step shortened to hit the sample instant says nothing against the longer proposal
@@ -483,7 +484,7 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
             stats[1] += 1
             if st[0] > 0.0:              # a rejected step gets a fresh Jacobian (one evaluated at this x,
                 st[0] = -1.0             # age 0, is that already: x, u and f are those of its evaluation)
-            fac = 0.2 if not np.isfinite(err) else max(0.2, 0.8 / np.cbrt(err))
+            fac = 0.2 if not err < 64.0 else max(0.2, 0.8 / np.cbrt(err))     # (0.8 / cbrt(64) = 0.2)
             h = h * fac
             if h < hmin:
                 return (STEP_TOO_SMALL if np.isfinite(err) else NOT_FINITE), h, t
