@@ -15,8 +15,8 @@ over each sample interval (slow; reference solutions).
 """
 from __future__ import annotations
 
+import math
 import time
-import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -173,25 +173,33 @@ def _pack_controller(controller: DiscreteController):
 _PACKS: dict = {}
 
 
-def _controller_pack(controller: DiscreteController):
-    """:func:`_pack_controller` of ``controller``, kept per controller object.
+def _table_key(controller: DiscreteController) -> tuple:
+    """Everything :func:`_pack_controller` reads, as a hashable value (array contents as bytes)."""
+    arrays = (controller.Ad, controller.Bd, controller.Cd, controller.Dd, *controller.schedule_grid)
+    key = [controller.inputs, controller.schedule, controller.name]
+    for a in arrays:
+        a = np.asarray(a)
+        key += (a.dtype.str, a.shape, a.tobytes())
+    key.append(None if controller.Aw is None else np.asarray(controller.Aw, float).tobytes())
+    return tuple(key)
 
-    A design's controller is simulated over many scenarios and points; packing its tables
-    costs about as much as the Python around a short run. The controller is a frozen
-    dataclass whose arrays nothing writes to after construction, so the object identity
-    (checked through a weak reference, not just ``id``, which a dead object's successor may
-    reuse) is the key.
+
+def _controller_pack(controller: DiscreteController):
+    """:func:`_pack_controller` of ``controller``, kept per table contents.
+
+    A design's controller is simulated over many scenarios and points (and a caller may build
+    the same controller anew for each run); packing its tables costs about as much as the rest
+    of the Python around a short run, while the key costs a few byte copies. Keyed on the
+    contents, not on the object, so a controller whose arrays were changed in place is packed
+    again. The packed arrays are only read by the kernels.
     """
-    entry = _PACKS.get(id(controller))
-    if entry is not None and entry[0]() is controller:
-        return entry[1]
-    pack = _pack_controller(controller)
-    if len(_PACKS) > 256:
-        _PACKS.clear()
-    try:
-        _PACKS[id(controller)] = (weakref.ref(controller), pack)
-    except TypeError:              # (a controller-like object without weak references: not kept)
-        pass
+    key = _table_key(controller)
+    pack = _PACKS.get(key)
+    if pack is None:
+        pack = _pack_controller(controller)
+        if len(_PACKS) >= 64:
+            _PACKS.clear()
+        _PACKS[key] = pack
     return pack
 
 
@@ -262,7 +270,7 @@ def simulate(plant: HydraulicServoPlant, controller: DiscreteController, scenari
         if not conv:
             warnings.append("rest-state trim did not converge; starting from the symmetric-valve guess")
     x0 = np.array(x0, float).ravel()
-    if x0.size != n_x or not np.isfinite(x0).all():
+    if x0.size != n_x or not all(map(math.isfinite, x0.tolist())):
         raise ValueError(f"x0 = {x0!r}: expected {n_x} finite values")
     if atol is None:
         atol = default_atol(plant, rtol)          # (a fresh array, positive for rtol > 0)
