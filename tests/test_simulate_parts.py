@@ -12,7 +12,8 @@ from servo_design.controller import SIGNALS, DiscreteController
 from servo_design.plant import HydraulicServoPlant
 from servo_design.sim import kernel as k
 from servo_design.sim.closed_loop import (RampScenario, Scenario, SineScenario, StepScenario,
-                                   _pack_controller, make_scenario, plot_simulation, simulate, step_metrics)
+                                   _controller_pack, _pack_controller, make_scenario, plot_simulation, simulate,
+                                   step_metrics)
 
 
 def test_kernel_rhs_and_jacobian_match_the_plant():
@@ -63,6 +64,60 @@ def test_controller_step_matches_discrete_controller_definition():
         assert u == pytest.approx(u_ref, rel=1e-12, abs=1e-12)
         assert us == pytest.approx(us_ref, rel=1e-12, abs=1e-12)
         np.testing.assert_allclose(z, z_ref, rtol=1e-11, atol=1e-12)
+
+
+def test_controller_pack_cache_follows_the_table_contents():
+    """The kept packing is that of the controller's current tables: a controller built anew with
+    the same tables gets equal tables, one changed in place gets them packed again."""
+    rng = np.random.default_rng(4)
+    c = _scheduled_controller(rng)
+    first = _controller_pack(c)
+    twin = DiscreteController("sched", c.sample_time, c.inputs, c.Ad.copy(), c.Bd.copy(), c.Cd.copy(), c.Dd.copy(),
+                              schedule=c.schedule, schedule_grid=c.schedule_grid, u_limit=c.u_limit,
+                              u_offset=c.u_offset, Aw=c.Aw.copy())
+    for a, b in zip(_controller_pack(twin), first):
+        np.testing.assert_array_equal(a, b)
+    c.Dd[1, 2, 0, 1] += 0.5                       # in place, behind the frozen dataclass
+    S = _controller_pack(c)[0]
+    assert S[1 * 4 + 2, 2, 2 + 1] == c.Dd[1, 2, 0, 1]      # row nz (output), column nz + input 1
+    for a, b in zip(_controller_pack(c), _pack_controller(c)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_trace_extremes_match_numpy():
+    rng = np.random.default_rng(6)
+    X = rng.normal(0, 1, (50, 6))
+    U = rng.normal(0, 1.2, 50)
+    ext = np.zeros(4)
+    for n_rec in (1, 2, 37, 50):
+        k.trace_extremes(X, U, n_rec, 1.0, ext)
+        x = X[:n_rec]
+        assert ext[0] == x[:, 0].min() and ext[1] == x[:, 0].max() and ext[2] == x[:, 2:4].min()
+        assert ext[3] == np.count_nonzero(np.abs(U[:n_rec - 1]) > 1.0 * (1 + 1e-12))
+
+
+def test_one_noise_row_stands_for_every_sample():
+    """The kernel reads a single noise row for all samples exactly as a full table of that row."""
+    plant = HydraulicServoPlant()
+    c = DiscreteController("P", 1e-3, ("r", "x_p"), np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((1, 0)),
+                           np.array([[30.0, -30.0]]))
+    x0 = np.array([0.25, 0.0, 5e6, 6e6, 0.0, 0.0])
+    row = np.zeros((1, len(SIGNALS)))
+    row[0, SIGNALS.index("x_p")] = 2e-4           # a constant sensor offset
+    n = 40
+    t = np.arange(n) * 1e-3
+    outs = []
+    for noise in (row, np.repeat(row, n, axis=0)):
+        S, axes, off, strides, sidx, iidx, aw = _pack_controller(c)
+        X, Uc, Us, st, ext = np.zeros((n, 6)), np.zeros(n), np.zeros(n), np.zeros(3, np.int64), np.zeros(4)
+        k.run_closed_loop(plant.theta, x0, t, np.full(n, 0.26), np.zeros(n), np.zeros(n), np.zeros(0), S, axes,
+                          off, strides, sidx, iidx, 0.0, 1.0, aw, np.ones(len(SIGNALS)), noise,
+                          np.zeros(len(SIGNALS)), 1e-3, 1e-9 * np.ones(6) + 1e-3 * np.array([1e-3, 1e-2, 1e5, 1e5,
+                                                                                             1e-2, 6.0]),
+                          1e-5, 100000, 3, X, Uc, Us, st, 1.0, np.zeros(0, np.int64), np.zeros((0, 0), np.int64), ext)
+        outs.append((X, Uc))
+    np.testing.assert_array_equal(outs[0][0], outs[1][0])
+    assert outs[0][1][0] == pytest.approx(30.0 * (0.26 - 0.25 - 2e-4), rel=1e-12)   # the offset was read
 
 
 def test_pack_controller_rejects_bad_shapes():
