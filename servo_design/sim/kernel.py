@@ -353,10 +353,13 @@ def new_workspace(n):
             np.array([-1.0, 0.0, 0.0]), np.zeros(14))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stats, ws, f0_valid,
                        jac_max_age, grp, cols):
     """Advance ``x`` in place from t0 to t1 with the valve command ``u`` and force ``f`` held.
+
+    Inlined (numba IR) into the sampled loop: as a call, passing its arguments and work arrays
+    once per sample cost about 0.15 us, an eighth of the run.
 
     Parameters
     ----------
