@@ -15,7 +15,9 @@ autonomous between samples (held valve command and force), so the ``T``
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from ..plant import (A_A, A_B, JAC_INDEX, K_V, N_THETA, SCALE0, W_V, environment_force, extended_rhs,
                      plant_derivatives, plant_jacobian_entries)
@@ -32,6 +34,27 @@ _D = 1.0 / (2.0 + np.sqrt(2.0))
 _E32 = 6.0 + np.sqrt(2.0)
 N_SIGNALS = 12  # r, r_dot, x_p, v_p, p_A, p_B, p_L, x_v, v_v, F_L, p_L_f, one (controller.SIGNALS)
 I_PL, I_PLF = 6, 10
+
+
+@intrinsic
+def _borrowed(typingctx, arr):
+    """The array ``arr`` without its owner (meminfo): a view that takes no part in reference counting.
+
+    numba counts references to every array passed to a compiled function or sliced from one, each
+    an atomic (``lock``-prefixed) increment and decrement; the plant functions take ``theta`` and
+    the integrator its work arrays at every call, which made these about an eighth of the run
+    time. A borrowed view skips them (its null owner is tested and left alone). Only for arrays
+    whose owner outlives every use of the view: the parameters of the running compiled function.
+    """
+    if not isinstance(arr, types.Array):
+        return None
+
+    def codegen(context, builder, sig, args):
+        a = cgutils.create_struct_proxy(sig.args[0])(context, builder, value=args[0])
+        a.meminfo = cgutils.get_null_value(a.meminfo.type)
+        a.parent = cgutils.get_null_value(a.parent.type)
+        return a._getvalue()
+    return arr(arr), codegen
 
 
 @njit(cache=True, error_model="numpy")
@@ -330,10 +353,13 @@ def new_workspace(n):
             np.array([-1.0, 0.0, 0.0]), np.zeros(14))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stats, ws, f0_valid,
                        jac_max_age, grp, cols):
     """Advance ``x`` in place from t0 to t1 with the valve command ``u`` and force ``f`` held.
+
+    Inlined (numba IR) into the sampled loop: as a call, passing its arguments and work arrays
+    once per sample cost about 0.15 us, an eighth of the run.
 
     Parameters
     ----------
@@ -451,7 +477,8 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
                 x[i] = V[7, i]
                 V[0, i] = V[2, i]
             st[0] += 1.0
-            fac = 5.0 if err == 0.0 else min(5.0, 0.8 / np.cbrt(err))
+            # (0.8 / cbrt(err) >= 5 for err <= 0.16^3: the cube root only where it sets the factor)
+            fac = 5.0 if err <= 0.004096 else min(5.0, 0.8 / np.cbrt(err))
             h = h * fac
             if last:
                 # a step shortened to hit the sample instant says nothing against the longer proposal
@@ -460,7 +487,7 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
             stats[1] += 1
             if st[0] > 0.0:              # a rejected step gets a fresh Jacobian (one evaluated at this x,
                 st[0] = -1.0             # age 0, is that already: x, u and f are those of its evaluation)
-            fac = 0.2 if not np.isfinite(err) else max(0.2, 0.8 / np.cbrt(err))
+            fac = 0.2 if not err < 64.0 else max(0.2, 0.8 / np.cbrt(err))     # (0.8 / cbrt(64) = 0.2)
             h = h * fac
             if h < hmin:
                 return (STEP_TOO_SMALL if np.isfinite(err) else NOT_FINITE), h, t
@@ -596,27 +623,45 @@ def filter_scheduling(meas, state, a, first):
 @njit(cache=True, error_model="numpy")
 def run_closed_loop(th, x0, t, r, rdot, fext, z0, S, axes, axis_off, strides, sched_idx, in_idx,
                     u_off, u_lim, aw, gain, noise, quant, rtol, atol, h0, max_steps, jac_max_age,
-                    X, U_cmd, U_sat, stats, sched_a, grp, cols):
+                    X, U_cmd, U_sat, stats, sched_a, grp, cols, ext):
     """Run the sampled loop over the sample instants ``t`` (N + 1 points).
 
     At each ``t[k]``: measure, run the controller, record; then integrate the
     plant to ``t[k+1]`` with the saturated command and ``fext[k]`` held (ZOH).
+    ``noise`` has a row per sample, or one row for all. ``ext`` (4,) receives the
+    extremes of the recorded trace (:func:`trace_extremes`).
 
     Returns
     -------
     (n_recorded, status, t_fail) : (int, int, float)
     """
-    n = t.shape[0]
     x = x0.copy()
     z = z0.copy()
+    V, J, W, piv, st, F = new_workspace(x.shape[0])
+    return _sampled_loop(th, x, t, r, rdot, fext, z, S, axes, axis_off, strides, sched_idx, in_idx,
+                         u_off, u_lim, aw, gain, noise, quant, rtol, atol, h0, max_steps, jac_max_age,
+                         X, U_cmd, U_sat, stats, sched_a, grp, cols, ext, np.empty(N_SIGNALS), np.empty(S.shape[1:]),
+                         np.zeros(sched_idx.shape[0], dtype=np.int64), np.zeros(sched_idx.shape[0]),
+                         np.zeros(z.shape[0]), np.zeros(1), V, J, W, piv, st, F)
+
+
+@njit(cache=True, error_model="numpy")
+def _sampled_loop(th, x, t, r, rdot, fext, z, S, axes, axis_off, strides, sched_idx, in_idx,
+                  u_off, u_lim, aw, gain, noise, quant, rtol, atol, h0, max_steps, jac_max_age,
+                  X, U_cmd, U_sat, stats, sched_a, grp, cols, ext, meas, M, ipos, tpos, zn, pf, V, J, W, piv, st, F):
+    """The loop of :func:`run_closed_loop`, on borrowed views of its arrays (x, z and the work
+    arrays, which it owns, included): every owner is a parameter, alive for the whole call."""
+    th, x, t, r, rdot, fext, z = (_borrowed(th), _borrowed(x), _borrowed(t), _borrowed(r), _borrowed(rdot),
+                                  _borrowed(fext), _borrowed(z))
+    S, axes, axis_off, strides = _borrowed(S), _borrowed(axes), _borrowed(axis_off), _borrowed(strides)
+    sched_idx, in_idx, aw, gain = _borrowed(sched_idx), _borrowed(in_idx), _borrowed(aw), _borrowed(gain)
+    noise, quant, atol, X, U_cmd = _borrowed(noise), _borrowed(quant), _borrowed(atol), _borrowed(X), _borrowed(U_cmd)
+    U_sat, stats, grp, cols, ext = _borrowed(U_sat), _borrowed(stats), _borrowed(grp), _borrowed(cols), _borrowed(ext)
+    meas, M, ipos, tpos, zn, pf = (_borrowed(meas), _borrowed(M), _borrowed(ipos), _borrowed(tpos), _borrowed(zn),
+                                   _borrowed(pf))
+    ws = (_borrowed(V), _borrowed(J), _borrowed(W), _borrowed(piv), _borrowed(st), _borrowed(F))
+    n = t.shape[0]
     alpha = th[A_B] / th[A_A]
-    meas = np.empty(N_SIGNALS)
-    M = np.empty(S.shape[1:])
-    ipos = np.zeros(sched_idx.shape[0], dtype=np.int64)
-    tpos = np.zeros(sched_idx.shape[0])
-    zn = np.zeros(z.shape[0])
-    ws = new_workspace(x.shape[0])
-    pf = np.zeros(1)
     h = h0
     u_prev = 0.0
     f_prev = 0.0
@@ -626,7 +671,7 @@ def run_closed_loop(th, x0, t, r, rdot, fext, z0, S, axes, axis_off, strides, sc
     for k in range(n):
         for i in range(x.shape[0]):
             X[k, i] = x[i]
-        measure(x, r[k], rdot[k], alpha, gain, noise[k], quant, meas, th)
+        measure(x, r[k], rdot[k], alpha, gain, noise[k if noise.shape[0] > 1 else 0], quant, meas, th)
         filter_scheduling(meas, pf, sched_a, k == 0)
         uc, us = _controller_step(meas, z, S, axes, axis_off, strides, sched_idx, in_idx, u_off, u_lim, aw, M,
                                   ipos, tpos, zn)
@@ -645,11 +690,32 @@ def run_closed_loop(th, x0, t, r, rdot, fext, z0, S, axes, axis_off, strides, sc
         u_prev = us
         f_prev = fext[k]
         if status != 0:
+            trace_extremes(X, U_cmd, k + 1, u_lim, ext)
             return k + 1, status, tr
         for i in range(x.shape[0]):
             if not np.isfinite(x[i]):
+                trace_extremes(X, U_cmd, k + 1, u_lim, ext)
                 return k + 1, NOT_FINITE, t[k + 1]
+    trace_extremes(X, U_cmd, n, u_lim, ext)
     return n, 0, t[n - 1]
+
+
+@njit(cache=True, error_model="numpy")
+def trace_extremes(X, U_cmd, n_rec, u_lim, ext):
+    """ext = (min x_p, max x_p, min of p_A and p_B, count of |u_cmd| > u_lim (1 + 1e-12)) over
+    the first ``n_rec`` samples (the command of the last one, which nothing holds, not counted)."""
+    ext[0] = np.inf
+    ext[1] = -np.inf
+    ext[2] = np.inf
+    n_sat = 0
+    lim = u_lim * (1.0 + 1e-12)
+    for k in range(n_rec):
+        ext[0] = min(ext[0], X[k, 0])
+        ext[1] = max(ext[1], X[k, 0])
+        ext[2] = min(ext[2], min(X[k, 2], X[k, 3]))
+        if k < n_rec - 1 and abs(U_cmd[k]) > lim:
+            n_sat += 1
+    ext[3] = n_sat
 
 
 # --- cache safety ---------------------------------------------------------------------------
@@ -676,7 +742,8 @@ def _key_caches_on_dependencies() -> str:
     fp = _source_fingerprint(_dependency_sources())
     for fn in (rhs_into, _rhs_rows, jac_into, _jac_forward, _jac_grouped, _lu, _solve, _lu6, _solve6, new_workspace,
                integrate_interval, measure,
-               _axis_position, controller_step, _controller_step, filter_scheduling, run_closed_loop):
+               _axis_position, controller_step, _controller_step, filter_scheduling, run_closed_loop,
+               _sampled_loop, trace_extremes):
         cache = getattr(fn, "_cache", None)
         try:
             orig = cache._index_key
