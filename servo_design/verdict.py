@@ -30,6 +30,8 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
+from .results import num_or_none as _num
+
 #: Failure categories, in the order the report lists them.
 CATEGORIES = ("linear", "sampled", "nonlinear", "robustness", "schedule")
 
@@ -209,14 +211,6 @@ def _recovery(t, dev, band) -> float:
 # =============================================================================
 # Judging one nonlinear run
 # =============================================================================
-def _num(v) -> float | None:
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        return None
-    return f if math.isfinite(f) else None
-
-
 def run_failures(metrics: dict[str, Any], scenario: dict[str, Any], label: str, specs, horizon: float | None = None,
                  where: str = "nonlinear", unit: tuple[str, float] = ("", 1.0)) -> list[Failure]:
     """The failures of one nonlinear run against the specs (no tolerance, unrounded values).

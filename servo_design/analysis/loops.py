@@ -66,28 +66,19 @@ def design_at(grid_design, ij, method):
     return grid_design.point(ij, method) if hasattr(grid_design, "point") else grid_design[ij]
 
 
+#: (key, label, display unit, kind, factor SI -> display) of each spec row, in the report's order.
+_SPEC_ROWS = (("phase_margin", "Phase margin", "deg", "min", 1.0),
+              ("gain_margin", "Gain margin", "dB", "min", 1.0),
+              ("bandwidth", "Closed-loop bandwidth", "Hz", "min", 1.0),
+              ("crossover", "Gain crossover", "Hz", "min", 1.0),
+              ("overshoot", "Step overshoot", "%", "max", 100.0),
+              ("settling_time", "Settling time (2 %)", "s", "max", 1.0))
+
+
 def spec_rows(specs) -> list[dict[str, Any]]:
     """Spec targets in display units (DesignSpecs: margins deg/dB, bandwidth Hz, overshoot fraction)."""
-    rows = []
-    if getattr(specs, "phase_margin", None) is not None:
-        rows.append({"key": "phase_margin", "label": "Phase margin", "target": float(specs.phase_margin),
-                     "unit": "deg", "kind": "min"})
-    if getattr(specs, "gain_margin", None) is not None:
-        rows.append({"key": "gain_margin", "label": "Gain margin", "target": float(specs.gain_margin),
-                     "unit": "dB", "kind": "min"})
-    if getattr(specs, "bandwidth", None) is not None:
-        rows.append({"key": "bandwidth", "label": "Closed-loop bandwidth", "target": float(specs.bandwidth),
-                     "unit": "Hz", "kind": "min"})
-    if getattr(specs, "crossover", None) is not None:
-        rows.append({"key": "crossover", "label": "Gain crossover", "target": float(specs.crossover),
-                     "unit": "Hz", "kind": "min"})
-    if getattr(specs, "overshoot", None) is not None:
-        rows.append({"key": "overshoot", "label": "Step overshoot", "target": 100.0 * float(specs.overshoot),
-                     "unit": "%", "kind": "max"})
-    if getattr(specs, "settling_time", None) is not None:
-        rows.append({"key": "settling_time", "label": "Settling time (2 %)", "target": float(specs.settling_time),
-                     "unit": "s", "kind": "max"})
-    return rows
+    return [{"key": key, "label": label, "target": factor * float(getattr(specs, key)), "unit": unit, "kind": kind}
+            for key, label, unit, kind, factor in _SPEC_ROWS if getattr(specs, key, None) is not None]
 
 
 def plant_for(lin, ij, signals):

@@ -154,7 +154,15 @@ def smooth_pick(tier, gains_of, shape, order=None, fallback=None) -> np.ndarray:
     return np.asarray(order)[pick]
 
 
-def gain_jumps(gains: dict, shape=None) -> dict:
+def _grid_gains(gains: dict):
+    """(name, values (n1, n2), largest |value|) of each gain tabulated over the grid."""
+    for name, v in gains.items():
+        v = np.asarray(v, float)
+        if v.ndim == 2:
+            yield name, v, float(np.nanmax(np.abs(v))) if v.size else 0.0
+
+
+def gain_jumps(gains: dict) -> dict:
     """Per gain the largest change between neighbouring grid points, relative to the gain's
     largest |value| on the grid (0 for a gain that is zero everywhere or a single point).
 
@@ -163,11 +171,7 @@ def gain_jumps(gains: dict, shape=None) -> dict:
     gains : dict of str to ndarray (n1, n2)
     """
     out = {}
-    for name, v in gains.items():
-        v = np.asarray(v, float)
-        if v.ndim != 2:
-            continue
-        top = float(np.nanmax(np.abs(v))) if v.size else 0.0
+    for name, v, top in _grid_gains(gains):
         steps = [np.abs(np.diff(v, axis=a)).ravel() for a in (0, 1) if v.shape[a] > 1]
         steps = np.concatenate(steps) if steps else np.zeros(0)
         out[name] = float(np.nanmax(steps) / top) if steps.size and top > 0 else 0.0
@@ -178,18 +182,9 @@ def sign_changes(gains: dict) -> dict:
     """Per gain the neighbouring pairs ``((i, j), (k, l))`` whose signs differ, ignoring values
     below :data:`SIGN_FLOOR` of the gain's largest |value| on the grid (empty lists: none)."""
     out = {}
-    for name, v in gains.items():
-        v = np.asarray(v, float)
-        if v.ndim != 2:
-            continue
-        top = float(np.nanmax(np.abs(v))) if v.size else 0.0
+    for name, v, top in _grid_gains(gains):
         s = _sign(v, SIGN_FLOOR * top)
-        pairs = []
         n1, n2 = v.shape
-        for i in range(n1):
-            for j in range(n2):
-                for a, b in ((i + 1, j), (i, j + 1)):
-                    if a < n1 and b < n2 and s[i, j] * s[a, b] < 0:
-                        pairs.append(((i, j), (a, b)))
-        out[name] = pairs
+        out[name] = [((i, j), (a, b)) for i in range(n1) for j in range(n2)
+                     for a, b in ((i + 1, j), (i, j + 1)) if a < n1 and b < n2 and s[i, j] * s[a, b] < 0]
     return out
