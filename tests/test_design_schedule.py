@@ -155,4 +155,4 @@ def test_benchmark_smoke(capsys):
     spec.loader.exec_module(mod)
     mod.main(3)
     out = capsys.readouterr().out
-    assert "ms/point" in out and "between-point check" in out
+    assert "ms/point" in out and "between-point check" in out and "versus python-control" in out
