@@ -16,6 +16,10 @@ import numpy as np
 from numba import njit
 
 
+#: base log-grid points of a sample's margin evaluation (see :func:`_grid_margins`)
+MC_FREQUENCIES = 1000
+
+
 @dataclass
 class NominalDesign:
     """Everything a sample needs from the nominal run (picklable)."""
@@ -90,7 +94,7 @@ def evaluate_fixed_design(cfg, nominal: NominalDesign) -> dict[str, Any]:
         row[f"{m}.stable"] = stable
         row[f"{m}.phase_margin.met"] = bool(stable and abs(pm) >= s.phase_margin)
         row[f"{m}.gain_margin.met"] = bool(stable and abs(gm) >= s.gain_margin)
-        row.update(_nonlinear(cfg, plant, nominal, m))
+        row.update(_nonlinear(cfg, plant, nominal, m, lin.ops))
         all_met &= all(v for k, v in row.items() if k.startswith(f"{m}.") and k.endswith(".met"))
     row["all_specs_met"] = bool(all_met)
     return row
@@ -119,7 +123,10 @@ def _grid_margins(an, lin, local, PlainSS, plant_for):
         ev_p, ev_cl = np.linalg.eigvals(stack.PA), np.linalg.eigvals(np.array(a_cl))
         poles, evs = [np.concatenate([a, b]) for a, b in zip(ev_p, ev_cl)], list(ev_cl)
     stable = all(bool(np.all(ev.real < an.MARGINAL * max(1.0, float(np.max(np.abs(ev)))))) for ev in evs)
-    omega = an.frequency_grid(np.concatenate(poles))
+    # every crossing is refined on the exact response, so the grid only has to bracket them: 1000
+    # log points (1.5 % apart) plus the dense cluster at every lightly damped pair give the same
+    # margins as the 4000-point default to 1e-11 (benchmarks/sweep_scaling.py), at a quarter of its cost
+    omega = an.frequency_grid(np.concatenate(poles), n=MC_FREQUENCIES)
     if stack is None:
         L = np.array([an.loop_response(P, k, omega, n_ref=n) for P, k, n in loops])
 
@@ -270,26 +277,29 @@ def _hessenberg_response(H, QB, CQ, D, q, s, out):
                 out[k, r, c] = acc
 
 
-def _nonlinear(cfg, plant, nominal, m) -> dict[str, Any]:
-    """Nonlinear scenarios at the centre point with the nominal scheduled controller."""
+def _nonlinear(cfg, plant, nominal, m, ops) -> dict[str, Any]:
+    """Nonlinear scenarios at the centre point with the nominal scheduled controller.
+
+    ``ops``: the sample's trimmed grid (its centre point is the run's start, not trimmed again).
+    """
     from .sim.closed_loop import simulate
     from .sim.scenarios import REFERENCE_STEPS, scenario_for
     from .results import PointEntry
-    from .operating import trim
-    from .stages import grid_axes
     i, j = nominal.centre
-    positions, axis, loads = grid_axes(cfg)
-    x_p = float(positions[i])
-    kw = {"p_L": float(loads[j])} if axis == "p_L" else {"F_ext": float(loads[j])}
-    op = trim(plant, x_p, **kw)
-    p = PointEntry(0, (i, j), x_p, float(op.p_L), float(op.p_A), float(op.p_B), float(op.x_v), float(op.F_ext),
-                   0.0, 0.0, np.zeros(0), {})
+    f = {k: float(np.asarray(getattr(ops, k))[i, j]) for k in ("x_p", "p_L", "p_A", "p_B", "x_v", "F_ext")}
+    x0 = np.asarray(ops.x, float)[i, j]
+    p = PointEntry(0, (i, j), f["x_p"], f["p_L"], f["p_A"], f["p_B"], f["x_v"], f["F_ext"], 0.0, 0.0, np.zeros(0), {})
     out: dict[str, Any] = {}
     s = nominal.specs
     for sc in cfg.scenarios:
         if sc["type"] not in ("step", "load_step", *REFERENCE_STEPS):
             continue
-        r = simulate(plant, nominal.controllers[m], scenario_for(sc, p, plant, signal=s.controlled))
+        scen = scenario_for(sc, p, plant, signal=s.controlled)
+        # a scenario that starts at rest at the point, under its load, starts from its trim (solved)
+        f0 = plant.load.force + float(np.asarray(scen.force(np.zeros(1))).ravel()[0])
+        at_rest = (abs(scen.start_position(plant.stroke) - f["x_p"]) <= 1e-12
+                   and abs(f0 - f["F_ext"]) <= 1e-9 * max(1.0, abs(f["F_ext"])))
+        r = simulate(plant, nominal.controllers[m], scen, x0=x0 if at_rest else None)
         met = r.metrics()
         base = f"{m}.nl.{sc['type']}"
         for k in ("overshoot_pct", "settling_time_s", "steady_state_error", "saturation_time_s"):
