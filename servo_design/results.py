@@ -139,6 +139,8 @@ class DetailPoint:
     label: str
     loops: dict[str, LoopData] = field(default_factory=dict)
     traces: list[ScenarioTrace] = field(default_factory=list)
+    #: The sinestream check of the linear plant here (servo_design.analysis.frequency_check.FrequencyCheck).
+    frequency_check: Any = None
 
 
 @dataclass
@@ -281,6 +283,7 @@ class RunResult:
                 "load_axis": self.load_axis,
                 "load_pressures": None if self.load_axis != "p_L" else [float(v) for v in self.grid["loads"]],
                 "load_forces": None if self.load_axis != "F_ext" else [float(v) for v in self.grid["loads"]]}
+        checks = {d.index: d.frequency_check.as_dict() for d in self.details if d.frequency_check is not None}
         return {
             "schema_version": SCHEMA_VERSION,
             "name": self.name,
@@ -292,7 +295,7 @@ class RunResult:
             "specs": [{k: s[k] for k in ("key", "label", "target", "unit", "kind")} for s in self.specs],
             "controllers": list(self.controllers),
             "all_specs_met": self.all_specs_met,
-            "operating_points": [point_json(p) for p in self.points],
+            "operating_points": [dict(point_json(p), frequency_check=checks.get(p.index)) for p in self.points],
             "summary": [{"controller": r["controller"], "n_points": r["n_points"], "n_pass": r["n_pass"],
                          "worst_index": r["worst_index"], "categories": r["categories"],
                          "specs": [{"key": s["key"], "worst": s["worst"], "worst_index": s["worst_index"],

@@ -25,6 +25,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from . import __version__
+from .analysis.frequency_check import check_details
 from .analysis.loops import loop_data, spec_rows
 from .analysis.plant_figures import derived_figures, parameter_table, physics_curves
 from .outputs.write import write_outputs
@@ -181,6 +182,11 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
                     warnings.append(f"point {p.index} {c}: loop analysis failed ({type(exc).__name__}: {exc})")
                 prog.advance()
             details.append(dp)
+
+    prog.stage("Linearization check (sinestream)", total=1)
+    with timer("frequency check"):
+        warnings += check_details(plant, lin, details, points, designs, controllers, specs_obj.controlled)
+    prog.done()
 
     sensor = sensor_from_config(getattr(config, "sensor", None))
     prog.stage("Nonlinear verification", total=len(points) * len(controllers) * len(scenarios))

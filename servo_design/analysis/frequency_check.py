@@ -84,6 +84,7 @@ class FrequencyCheck:
     f_db_hz: float = float("nan")
     max_deg: float = float("nan")
     f_deg_hz: float = float("nan")
+    controller: str = ""
 
     @property
     def flagged(self) -> bool:
@@ -236,3 +237,31 @@ def check_text(fc: FrequencyCheck, where: str) -> str | None:
             f"{fc.f_limit_hz:.3g} Hz = 0.5 f_h, sine of {100 * fc.amplitude:g} % valve command). The design's "
             f"margins rest on that linear model: trust the nonlinear verification runs at this point more than "
             f"its linear margins.")
+
+
+def check_details(plant, lin, details, points, designs, controllers, signal: str = "x_p") -> list[str]:
+    """:func:`frequency_check` at every detail point; sets ``DetailPoint.frequency_check``, returns warnings.
+
+    The plant's response does not depend on the controller that holds the operating point, so
+    one check per point is enough: with the first controller designed there.
+    """
+    from .loops import design_at
+    by_index = {p.index: p for p in points}
+    out = []
+    for dp in details:
+        p = by_index[dp.index]
+        where = dp.label.replace("#", "point ", 1)
+        for c in controllers:
+            try:
+                ctrl = design_at(designs[c], p.grid_index, c).controller
+                dp.frequency_check = frequency_check(plant, lin, p, ctrl, signal)
+                dp.frequency_check.controller = c
+            except Exception as exc:  # noqa: BLE001 - one point's failed check must not end the run: report it
+                out.append(f"Linearization check at {where}: the sinestream with the {c} design could not be "
+                           f"evaluated ({type(exc).__name__}: {exc}); this point's linear model is unchecked.")
+                continue
+            text = check_text(dp.frequency_check, where)
+            if text:
+                out.append(text)
+            break
+    return out

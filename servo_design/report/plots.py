@@ -159,6 +159,14 @@ def figure_jobs(result) -> list[tuple]:
                          f"Gains of the local {clabel(c)} designs over the grid; the scheduled controller "
                          f"interpolates them multilinearly and holds the nearest value outside{fixed}.", None,
                          fig_schedule, (c,)))
+    if frequency_check_points(result):
+        jobs.append(("frequency_check", "freqcheck", "Linear plant against the nonlinear plant",
+                     "Lines: the linear plant from the valve command to the controlled signal at each detail "
+                     "point (the linearization the design used); circles: the sinestream estimate on the "
+                     "nonlinear plant (closed loop, one small sine of the valve command per frequency, "
+                     "correlated at its frequency). Right: their ratio against the linear plant with the "
+                     "controller's hold, the figure the check judges; the band is the flag limit, the dotted "
+                     "lines 0.5 f_h of each point.", None, fig_frequency_check, ()))
     for k, d in enumerate(result.details):
         if d.loops:
             jobs.append((f"point{d.index}_bode", "detail", f"Open-loop Bode, {d.label}",
@@ -693,4 +701,79 @@ def fig_steps(result, d):
     fig.legend(list(seen.values()), list(seen.keys()), loc="lower center", ncol=min(4, len(seen)), fontsize=7,
                frameon=False)
     _adjust(fig, l=0.65, r=0.1, b=0.45 + legend_h, t=0.3, wspace=0.45 if supply else 0.3, hspace=0.75)
+    return fig
+
+
+# ---------------------------------------------------------------------------
+# linearization check (sinestream on the nonlinear plant)
+# ---------------------------------------------------------------------------
+#: Display unit and factor (SI -> display) of a controlled signal in the frequency-check figure.
+_FRF_UNITS = {"x_p": ("mm", 1e3), "v_p": ("mm/s", 1e3), "F_L": ("kN", 1e-3), "p_L": ("bar", 1e-5)}
+_FRF_MOTOR_UNITS = {"x_p": ("deg", 180.0 / np.pi), "v_p": ("rpm", 30.0 / np.pi)}
+
+
+def frequency_check_points(result) -> list:
+    """The detail points that carry a frequency check, in report order."""
+    return [d for d in result.details if getattr(d, "frequency_check", None) is not None]
+
+
+def fig_frequency_check(result):
+    """Linear plant (lines) against the sinestream estimate on the nonlinear plant (markers), per detail point.
+
+    Left: the plant's Bode from the valve command to the controlled signal, in engineering units per %
+    of valve command. Right: the deviation estimate / ZOH-sampled linear plant (what the check
+    judges), with the flag limits as a band.
+    """
+    from ..analysis.frequency_check import FLAG_DB, FLAG_DEG
+    pts = frequency_check_points(result)
+    fig, ((am, adm), (ap, adp)) = _figure(None, 2, 2, 4.4, sharex="col")
+    sig = pts[0].frequency_check.signal
+    units = {**_FRF_UNITS, **(_FRF_MOTOR_UNITS if getattr(result, "is_motor", False) else {})}
+    unit, factor = units.get(sig, ("SI", 1.0))
+    scale = factor / 100.0                       # per % of valve command
+    for k, d in enumerate(pts):
+        fc = d.frequency_check
+        col = plt.cm.viridis(k / max(len(pts) - 1, 1)) if len(pts) > 6 else COLORS[k % 6]
+        am.semilogx(fc.curve_hz, 20 * np.log10(np.abs(fc.curve) * scale), color=col, lw=1)
+        ap.semilogx(fc.curve_hz, np.degrees(np.unwrap(np.angle(fc.curve))), color=col, lw=1)
+        ph_lin = np.degrees(np.unwrap(np.angle(fc.curve)))
+        ph_est = np.degrees(np.angle(fc.estimate))
+        # put each estimate on the branch of the drawn linear phase at its frequency
+        ref = np.interp(fc.frequencies_hz, fc.curve_hz, ph_lin)
+        ph_est = ph_est + 360.0 * np.round((ref - ph_est) / 360.0)
+        am.plot(fc.frequencies_hz, 20 * np.log10(np.abs(fc.estimate) * scale), "o", color=col, ms=4, mfc="none")
+        ap.plot(fc.frequencies_hz, ph_est, "o", color=col, ms=4, mfc="none")
+        dev = fc.estimate / fc.linear
+        adm.semilogx(fc.frequencies_hz, 20 * np.log10(np.abs(dev)), "o-", color=col, ms=3, label=d.label)
+        adp.semilogx(fc.frequencies_hz, np.degrees(np.angle(dev)), "o-", color=col, ms=3)
+        for ax in (am, ap, adm, adp):
+            ax.axvline(fc.f_limit_hz, color=col, lw=0.8, ls=":")
+    for ax, lim, unit_d in ((adm, FLAG_DB, "dB"), (adp, FLAG_DEG, "deg")):
+        ax.axhspan(-lim, lim, color="#5cb85c", alpha=0.15, lw=0)
+        ax.axhline(0.0, color="k", lw=0.6)
+        lo, hi = ax.get_ylim()
+        ax.set_ylim(min(lo, -2 * lim), max(hi, 2 * lim))
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+    f_lo = min(float(d.frequency_check.curve_hz[0]) for d in pts)
+    f_hi = max(float(d.frequency_check.curve_hz[-1]) for d in pts)
+    ticks = [v for v in (0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100, 200, 500, 1000) if f_lo <= v <= f_hi]
+    for ax in (am, ap, adm, adp):
+        ax.set_xlim(f_lo, f_hi)
+        ax.set_xticks(ticks)
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.xaxis.set_minor_formatter(NullFormatter())
+    am.set_ylabel(f"|G| [dB re 1 {unit} / %]")
+    ap.set_ylabel("phase [deg]")
+    ap.set_xlabel("frequency [Hz]")
+    adm.set_ylabel("nonlinear / linear [dB]")
+    adp.set_ylabel("nonlinear - linear [deg]")
+    adp.set_xlabel("frequency [Hz]")
+    am.set_title(f"Plant: valve command to {sig}")
+    adm.set_title(f"Deviation (band: +-{FLAG_DB:g} dB, +-{FLAG_DEG:g} deg)")
+    h, lab = adm.get_legend_handles_labels()
+    ncol = min(len(lab), 3)
+    rows = int(np.ceil(len(lab) / ncol))
+    fig.set_size_inches(WIDTH, 4.2 + 0.17 * rows)
+    fig.legend(h, lab, loc="lower center", ncol=ncol, frameon=False, fontsize=7)
+    _adjust(fig, l=0.7, r=0.1, b=0.55 + 0.17 * rows, t=0.3, wspace=0.35, hspace=0.12)
     return fig

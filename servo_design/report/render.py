@@ -167,9 +167,28 @@ def build_context(result, figures) -> dict[str, Any]:
         "loads_disp": [v * load_unit[1] for v in result.grid["loads"]],
         "load_unit": load_unit[0],
         "load_name": "load pressure p_L" if result.load_axis == "p_L" else "load force F_ext",
+        "freq_checks": frequency_check_rows(result),
         "img": _img_data,
         "point_text": lambda p: _point_text(p, result.load_axis),
     }
+
+
+def frequency_check_rows(result) -> list[dict[str, Any]]:
+    """Rows of the report's linearization-check table, one per detail point with a check."""
+    from ..analysis.frequency_check import FLAG_DB, FLAG_DEG
+    from ..results import CONTROLLER_LABELS
+    rows = []
+    for d in result.details:
+        fc = getattr(d, "frequency_check", None)
+        if fc is None:
+            continue
+        rows.append({"label": d.label, "flagged": fc.flagged, "f_limit": fc.f_limit_hz, "signal": fc.signal,
+                     "db": f"{fc.max_db:+.2f} dB at {fc.f_db_hz:.3g} Hz",
+                     "deg": f"{fc.max_deg:+.1f} deg at {fc.f_deg_hz:.3g} Hz",
+                     "amplitude_pct": 100 * fc.amplitude, "n": len(fc.frequencies_hz),
+                     "controller": CONTROLLER_LABELS.get(fc.controller, fc.controller),
+                     "flag_db": f"{FLAG_DB:g}", "flag_deg": f"{FLAG_DEG:g}"})
+    return rows
 
 
 def split_columns(groups: list[tuple[str, list]]) -> list[list[tuple[str, list]]]:
