@@ -57,8 +57,9 @@ def verify_all(plant, lin, points, details, controllers, designs, scheduled, sce
                 except Exception as exc:
                     text = (f"nonlinear {scenario_label(sc, plant.is_motor)}: the run failed "
                             f"({type(exc).__name__}: {exc})")
-                    warnings.append(f"point {p.index} {c} {sc.get('type')}: nonlinear run failed "
-                                    f"({type(exc).__name__}: {exc})")
+                    warnings.append(f"The nonlinear {scenario_label(sc, plant.is_motor)} with {CONTROLLER_LABELS.get(c, c)} at "
+                                    f"point {p.index} failed ({type(exc).__name__}: {exc}); that run fails the "
+                                    f"verdict.")
                     runs.append(VerificationRun(p.index, c, sc.get("type", "?"), scenario_label(sc, plant.is_motor),
                                                 {"solver_failed": True}, specs_obj.controlled,
                                                 failures=[Failure("nonlinear", text).as_dict()]))
@@ -191,21 +192,29 @@ def trace_warnings(verification: list[VerificationRun]) -> list[str]:
         if cav:
             pmin = min(min(num_or_none(t.metrics.get("p_A_min")) or 0.0, num_or_none(t.metrics.get("p_B_min")) or 0.0)
                        for _, t in cav)
-            out.append(f"cavitation: {lab}: a chamber pressure reached the vapour pressure in {len(cav)} of "
-                       f"{len(runs)} verification runs (lowest {pmin / 1e5:.2f} bar gauge; points "
-                       f"{short_list(unique([i for i, _ in cav]))})")
+            out.append(f"Cavitation with {lab}: a chamber pressure fell to the vapour pressure in {len(cav)} of "
+                       f"{len(runs)} nonlinear verification runs (lowest {pmin / 1e5:.2f} bar gauge; points "
+                       f"{short_list(unique([i for i, _ in cav]))}). The oil would outgas there: reduce the load "
+                       f"or the commanded speed at those points, or raise the tank or supply pressure.")
         sat = [(i, t, num_or_none(t.metrics.get("saturation_time_s")) or 0.0) for i, t in runs]
         sat = [x for x in sat if x[2] > 0]
         if sat:
             i, t, v = max(sat, key=lambda x: x[2])
-            out.append(f"saturation: {lab}: valve command saturated in {len(sat)} of {len(runs)} verification runs "
-                       f"(longest {v * 1e3:.0f} ms, point {i}, {t.label})")
-        for key, text in (("end_stop_contact", "the piston reached an end stop"),
-                          ("solver_failed", "the simulation failed and was truncated")):
+            out.append(f"Valve saturation with {lab}: the valve command reached its limit in {len(sat)} of "
+                       f"{len(runs)} nonlinear verification runs (longest {v * 1e3:.0f} ms, point {i}, {t.label}). "
+                       f"Brief saturation in a large step is normal; a long one means the step asks for more flow "
+                       f"than the valve delivers.")
+        for key, text, advice in (
+                ("end_stop_contact", "the piston reached an end stop",
+                 "Keep the scenarios' travel inside the stroke (only an end_stop scenario should touch it)."),
+                ("solver_failed", "the simulation failed and was truncated",
+                 "Those runs fail the verdict; a failing solver usually means a diverging loop or a stiff "
+                 "corner of the model at those points.")):
             hit = [i for i, t in runs if t.metrics.get(key)]
             if hit:
-                out.append(f"{key.split('_')[0].replace('end', 'end stop')}: {lab}: {text} in {len(hit)} of "
-                           f"{len(runs)} verification runs (points {short_list(unique(hit))})")
+                what = "End-stop contact" if key == "end_stop_contact" else "Solver failure"
+                out.append(f"{what} with {lab}: {text} in {len(hit)} of {len(runs)} nonlinear verification runs "
+                           f"(points {short_list(unique(hit))}). {advice}")
     return out
 
 
@@ -271,13 +280,15 @@ def local_checks(plant, lin, designs, points, controllers, warnings, prog):
                 m = r.metrics()
                 p.designs[c].nonlinear = {k: jsonable(m[k]) for k in _LOCAL_KEYS if k in m}
             except Exception as exc:
-                warnings.append(f"point {p.index} {c}: local nonlinear step failed ({type(exc).__name__}: {exc})")
+                warnings.append(f"The nonlinear step of the local {CONTROLLER_LABELS.get(c, c)} design at point {p.index} "
+                                f"failed ({type(exc).__name__}: {exc}); it has no local nonlinear figures.")
             done += 1
             prog.advance()
             el = time.perf_counter() - t0
             if done >= 3 and done < total and el / done * total > LOCAL_CHECK_BUDGET_S:
-                warnings.append(f"local designs: nonlinear step checked at {done} of {total} point/controller "
-                                f"pairs only (time budget {LOCAL_CHECK_BUDGET_S:.0f} s)")
+                warnings.append(f"The local designs' own nonlinear step was checked for {done} of {total} point "
+                                f"and controller pairs only: the rest would exceed its time budget of "
+                                f"{LOCAL_CHECK_BUDGET_S:.0f} s. The verdict's nonlinear runs are complete.")
                 return
 
 

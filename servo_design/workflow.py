@@ -128,7 +128,8 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
             try:
                 designs[c] = design_points(lin, specs_obj, c, getattr(config, "given_controllers", {}).get(c))
             except Exception as exc:  # one failed method must not kill the run: report it
-                warnings.append(f"design {c}: failed everywhere ({type(exc).__name__}: {exc})")
+                warnings.append(f"The {CONTROLLER_LABELS.get(c, c)} design failed at every grid point ({type(exc).__name__}: {exc}); "
+                                f"the report shows the other controllers only.")
             prog.advance()
     controllers = [c for c in controllers if c in designs]
     if not controllers:
@@ -152,16 +153,20 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
             try:
                 scheduled[c] = schedule_design(designs[c], c, plant)
             except Exception as exc:
-                warnings.append(f"schedule {c}: could not build the gain schedule ({type(exc).__name__}: {exc})")
+                warnings.append(f"The {CONTROLLER_LABELS.get(c, c)} gain schedule could not be built ({type(exc).__name__}: {exc}); "
+                                f"the nonlinear runs use each point's local design instead.")
             try:
                 fine = fine if fine is not None else refined_grid(lin, designs[c], plant)
                 between[c] = check_between(lin, designs[c], plant, c, scheduled.get(c), fine=fine)
                 if between[c] and not between[c]["ok"]:
-                    warnings.append(f"schedule {CONTROLLER_LABELS.get(c, c)}: interpolation fails specs at "
-                                    f"{between[c]['n_failed']} of {between[c]['n_points']} points of the refined "
-                                    f"grid (worst {between[c]['worst']})")
+                    warnings.append(f"The {CONTROLLER_LABELS.get(c, c)} gain schedule fails the specs between the "
+                                    f"grid points: at {between[c]['n_failed']} of {between[c]['n_points']} points "
+                                    f"of the refined grid the interpolated controller falls short on the linear "
+                                    f"plant there (worst {between[c]['worst']}). Add grid points where the plant "
+                                    f"changes fastest, or accept the failure at the neighbouring grid points.")
             except Exception as exc:
-                warnings.append(f"schedule {c}: between-point check failed ({type(exc).__name__}: {exc})")
+                warnings.append(f"The {CONTROLLER_LABELS.get(c, c)} schedule could not be checked between the grid points "
+                                f"({type(exc).__name__}: {exc}); the interpolated controller is unverified there.")
             prog.advance()
 
     scenarios = [dict(s) for s in (getattr(config, "scenarios", None) or [{"type": "step", "size": 0.01}])]
@@ -179,7 +184,8 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
                 try:
                     dp.loops[c] = loop_data(lin, designs[c], p.grid_index, c, specs_obj, plant)
                 except Exception as exc:
-                    warnings.append(f"point {p.index} {c}: loop analysis failed ({type(exc).__name__}: {exc})")
+                    warnings.append(f"The loop analysis of {CONTROLLER_LABELS.get(c, c)} at point {p.index} failed "
+                                    f"({type(exc).__name__}: {exc}); its detail figures are missing.")
                 prog.advance()
             details.append(dp)
 
@@ -255,8 +261,16 @@ def _trim_warnings(lin) -> list[str]:
     bad = [int(i) * conv.shape[1] + int(j) for i, j in zip(*np.nonzero(~conv))] if conv.ndim == 2 else []
     res = np.asarray(getattr(ops, "residual", np.nan), float)
     worst = float(np.nanmax(res)) if res.size else float("nan")
-    return [f"trim: {int(np.sum(~conv))} grid points did not converge (indices {short_list(bad)}; largest scaled "
-            f"residual {worst:.3g}); their designs rest on an inexact operating point"]
+    return [f"The trim did not converge at {int(np.sum(~conv))} grid points ({short_list(bad)}; largest scaled "
+            f"residual {worst:.3g}): their linear models and designs rest on an inexact operating point. Check "
+            f"that the load there can be held at the supply pressure."]
+
+
+#: What a failure category means, in a sentence.
+_CATEGORY_TEXT = {"linear": "its specs on the continuous linear loop", "sampled": "its specs on the sampled loop "
+                  "(controller with hold)", "nonlinear": "its specs in the nonlinear runs",
+                  "robustness": "the robustness check (perturbed plants)",
+                  "schedule": "the schedule check between grid points"}
 
 
 def _spec_warnings(points, controllers) -> list[str]:
@@ -269,8 +283,9 @@ def _spec_warnings(points, controllers) -> list[str]:
                      and any(f["category"] == cat for f in p.designs[c].failures)]
             if fails:
                 texts = [f["text"] for p in fails for f in p.designs[c].failures if f["category"] == cat]
-                out.append(f"specs failed ({cat}): {lab} fails at {len(fails)} of {len(points)} points (indices "
-                           f"{short_list([p.index for p in fails])}), e.g. {texts[0]}")
+                out.append(f"{lab} fails {_CATEGORY_TEXT.get(cat, cat)} at {len(fails)} of {len(points)} grid "
+                           f"points ({short_list([p.index for p in fails])}), e.g. {texts[0]}. The summary "
+                           f"gives the worst value, results.json every item (failed_specs).")
     return out
 
 

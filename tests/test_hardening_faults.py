@@ -76,13 +76,13 @@ def test_end_stop_run_in_a_subprocess(tmp_path):
     report = html.unescape((tmp_path / "out" / "report.html").read_text())
     m = _metrics(res)
     assert m["end_stop_contact"] is True
-    assert _warning(res, report, "end stop: PID: the piston reached an end stop in 1 of 1 verification runs")
+    assert _warning(res, report, "End-stop contact with PID: the piston reached an end stop in 1 of 1 nonlinear verification runs")
     # pressed against the stop by at most F = p_s A_B - p_T A_A (+ friction at rest, which only reduces it):
     # penetration <= F / k_stop + contact width = 43.8 kN / 1e9 N/m + 10 um = 53.8 um
     f_max = P_S * A_B - P_T * A_A
     assert -(f_max / 1e9 + 1e-5) * 1.05 <= m["final_position"] < 0.0
     # whether the command saturates depends on the design's gains; if it does, it is flagged
-    sat = [w for w in res["warnings"] if w.startswith("saturation: PID: valve command saturated in 1 of 1")]
+    sat = [w for w in res["warnings"] if w.startswith("Valve saturation with PID: the valve command reached its limit in 1 of 1")]
     assert len(sat) == (1 if m["saturation_time_s"] > 0.0 else 0)
 
 
@@ -93,13 +93,13 @@ def test_pulling_load_step_towards_cavitation(tmp_path, capsys):
     assert rc == 0, err
     m = _metrics(res)
     assert m["cavitation"] is True
-    _warning(res, report, "cavitation: PID: a chamber pressure reached the vapour pressure in 1 of 1")
+    _warning(res, report, "Cavitation with PID: a chamber pressure fell to the vapour pressure in 1 of 1")
     # absolute pressure cannot go (much) below zero: the model must not invent tension in the oil
     assert m["p_A_min"] + P_ATM > -0.05e5
     # step metrics of a load step are undefined (NaN inside): written as null, with a notice, never as NaN
     assert m["rise_time_s"] is None
-    assert any(w.startswith("results.json: verification[*].metrics.rise_time_s is undefined or not reached") for w in
-               res["warnings"])
+    assert any(w.startswith("The rise time") and "undefined in 1 nonlinear verification runs at the grid points: a "
+               "load step or hold has no reference step" in w for w in res["warnings"]), res["warnings"]
 
 
 def test_long_valve_saturation(tmp_path, capsys):
@@ -110,7 +110,7 @@ def test_long_valve_saturation(tmp_path, capsys):
                                     capsys)
     assert rc == 0, err
     m = _metrics(res)
-    _warning(res, report, "saturation: PID: valve command saturated in 1 of 1 verification runs (longest")
+    _warning(res, report, "Valve saturation with PID: the valve command reached its limit in 1 of 1 nonlinear verification runs (longest")
     # the config already says the valve is too small for this step at the requested bandwidth
     _warning(res, report, "config: valve.rated_flow: 40 l/min moves the piston at most ")
     # the piston moves at most V_MAX_EXTEND = 0.4578 m/s (fully open valve, no load, no friction): over the
@@ -141,7 +141,7 @@ def test_grid_points_next_to_the_stroke_ends(tmp_path, capsys):
     # the +5 mm step from 499.99 mm runs into the extended end: flagged at that point only
     assert _metrics(res, 1)["end_stop_contact"] is True
     assert _metrics(res, 0)["end_stop_contact"] is False
-    _warning(res, report, "end stop: PID: the piston reached an end stop in 1 of 2 verification runs (points 1)")
+    _warning(res, report, "End-stop contact with PID: the piston reached an end stop in 1 of 2 nonlinear verification runs (points 1)")
 
 
 def test_extreme_stiffness_tiny_volumes(tmp_path, capsys):
@@ -166,7 +166,7 @@ def test_solver_failure_is_flagged(tmp_path, monkeypatch, capsys):
     assert rc == 0, err
     m = _metrics(res)
     assert m["solver_failed"] is True
-    _warning(res, report, "solver: PID: the simulation failed and was truncated in 1 of 1 verification runs")
+    _warning(res, report, "Solver failure with PID: the simulation failed and was truncated in 1 of 1 nonlinear verification runs")
     assert res["operating_points"][0]["designs"]["pid"]["nonlinear"]["solver_failed"] is True
 
 

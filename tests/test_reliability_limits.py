@@ -346,8 +346,8 @@ def test_detail_points_none_still_verifies_every_point(jobs):
     runs = sorted((v["point"], v["controller"], v["scenario"], v["metrics"]["cavitation"])
                   for v in res["verification"])
     assert runs == [(0, "pid", "load_step", True), (1, "pid", "load_step", False)]
-    cav = [w for w in res["warnings"] if w.startswith("cavitation: PID: ")]
-    assert len(cav) == 1 and "in 1 of 2 verification runs" in cav[0] and cav[0].endswith("points 0)")
+    cav = [w for w in res["warnings"] if w.startswith("Cavitation with PID: ")]
+    assert len(cav) == 1 and "in 1 of 2 nonlinear verification runs" in cav[0] and "; points 0)." in cav[0]
     assert cav[0] in (folder / "out" / "report.html").read_text()
 
 

@@ -250,7 +250,8 @@ def check_details(plant, lin, details, points, designs, controllers, signal: str
     out = []
     for dp in details:
         p = by_index[dp.index]
-        where = dp.label.replace("#", "point ", 1)
+        num, _, rest = dp.label.partition(": ")
+        where = f"point {num.lstrip('#')}" + (f" ({rest})" if rest else "")
         for c in controllers:
             try:
                 ctrl = design_at(designs[c], p.grid_index, c).controller

@@ -34,23 +34,57 @@ def write_outputs(result: RunResult, out_dir: str | os.PathLike, formats: Sequen
     return out
 
 
+#: Plain names of the metrics whose null values are summarized, and why such a value is missing.
+_METRIC_NAMES = {"rise_time_s": "rise time", "overshoot_pct": "overshoot", "settling_time_s": "settling time",
+                 "oscillation_hz": "oscillation frequency", "load_recovery_time_s": "load-step recovery time"}
+_WHY_NULL = {
+    "rise_time_s": "a load step or hold has no reference step, and a response that never crosses 90 % has no "
+                   "rise time",
+    "overshoot_pct": "a load step or hold has no reference step",
+    "settling_time_s": "a load step or hold has no reference step, and a run still outside the 2 % band at its "
+                       "end has no settling time (its verdict says so)",
+    "oscillation_hz": "none of them oscillates in its tail, so there is no frequency to give (not a fault)",
+    "load_recovery_time_s": "the deviation did not come back within 10 % of its peak before the run ended (the "
+                            "load-step verdict of those runs names it)"}
+_WHERE = {"verification": "nonlinear verification runs at the grid points",
+          "midpoints": "nonlinear runs between the grid points",
+          "operating_points": "local designs' nonlinear steps"}
+
+
 def _nonfinite_summary(paths: list[str]) -> list[str]:
-    """One warning per kind of non-finite value (indices folded), instead of one per value."""
+    """One sentence per kind of missing value (indices folded), instead of one per value.
+
+    A metric that does not exist for a run (a load step's rise time, the frequency of an
+    oscillation that is not there) is written as null; the sentence says where, how often
+    and why, in words, not as a JSON path.
+    """
     import re
     groups: dict[str, int] = {}
     for p in paths:
         key = re.sub(r"\[\d+\]", "[*]", p.split(" = ")[0].replace("results.json: ", ""))
         groups[key] = groups.get(key, 0) + 1
+    merged: dict[tuple, list[str]] = {}          # the step figures missing in the same runs: one sentence
     out = []
     for key, n in groups.items():
-        places = f"{n} place{'s' if n > 1 else ''}"
-        if key.endswith(("settling_time_s", "rise_time_s", "overshoot_pct")):
-            # step figures of a run that did not settle in its simulated time, or of a scenario
-            # that has none (a load step has no rise or overshoot): no number exists
-            out.append(f"results.json: {key} is undefined or not reached within the simulated time at {places} "
-                       "(null)")
+        section, metric = key.split("[*]", 1)[0], key.rsplit(".", 1)[-1]
+        if metric in _METRIC_NAMES and section in _WHERE:
+            ctrl = re.search(r"designs\.([^.]+)\.", key)
+            family = "step" if metric in ("rise_time_s", "overshoot_pct", "settling_time_s") else metric
+            merged.setdefault((section, ctrl.group(1) if ctrl else "", n, family), []).append(metric)
         else:
-            out.append(f"results.json: {key} is not finite (NaN/inf) at {places}; written as null")
+            out.append(f"results.json: {key} is not a finite number (NaN or infinite) at {n} "
+                       f"place{'s' if n > 1 else ''} and is written as null; the report shows n/a there.")
+    for (section, ctrl, n, family), metrics in merged.items():
+        names = [_METRIC_NAMES[m] for m in metrics]
+        what = names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+        why = "; ".join(dict.fromkeys(_WHY_NULL[m] for m in metrics)) if family != "step" else (
+            _WHY_NULL["settling_time_s"] if "settling_time_s" in metrics else _WHY_NULL[metrics[0]])
+        if section == "operating_points":
+            why = "the local design's small step did not reach 90 % or settle in the 2 % band within its run"
+        who = f" ({ctrl})" if ctrl else ""
+        verb = "is" if len(names) == 1 else "are"
+        out.append(f"The {what} {verb} undefined in {n} {_WHERE[section]}{who}: {why}. results.json holds null "
+                   f"there and the report n/a.")
     return out
 
 
