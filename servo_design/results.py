@@ -356,6 +356,8 @@ def gain_unit(name: str, controlled: str = "x_p", motor: bool = False) -> str:
         return f"s/{su}" if "/" not in su else f"s/({su})"
     if name == "Tf":
         return "s"
+    if name == "K_pL":                  # the load-pressure feedback of a PID, whatever the loop
+        return "1/Pa"
     if name.startswith("K_") and name[2:] in units:
         return _per(units[name[2:]])
     return "SI"

@@ -152,9 +152,11 @@ def figure_jobs(result) -> list[tuple]:
                      "(or red crosses) fail the spec of that panel.", None, fig_design_maps, ()))
     for c in result.controllers:
         if result.schedules.get(c):
-            const = constant_gains(result.schedules[c])
-            fixed = ("; the same at every point: " + ", ".join(f"{n} = {v:.4g}" for n, v in const.items())
-                     if const else "")
+            from ..results import is_tuning_knob
+            const = {n: v for n, v in constant_gains(result.schedules[c]).items() if not is_tuning_knob(n)}
+            fixed = ("; the same at every point: " + ", ".join(f"{n} = {v:.4g} {_gain_unit(n, result)}"
+                                                               for n, v in const.items()) if const else "")
+            fixed += "; the tuning knobs are in the table above"
             jobs.append((f"schedule_{_safe(c)}", "schedule", f"Gain schedule: {clabel(c)}",
                          f"Gains of the local {clabel(c)} designs over the grid; the scheduled controller "
                          f"interpolates them multilinearly and holds the nearest value outside{fixed}.", None,
@@ -466,8 +468,10 @@ def fig_design_maps(result):
 
 
 def fig_schedule(result, c):
-    tab = result.schedules[c]
-    # a gain constant over the whole grid carries no schedule: named in the caption, not drawn
+    from ..results import is_tuning_knob
+    tab = {n: v for n, v in result.schedules[c].items() if not is_tuning_knob(n)} or result.schedules[c]
+    # a gain constant over the whole grid carries no schedule: named in the caption, not drawn;
+    # tuning knobs are not gains of the law: the report lists them in a table
     names = [n for n in tab if not _constant(tab[n])] or list(tab)[:1]
     ncol = min(3, len(names))
     nrow = int(np.ceil(len(names) / ncol))
@@ -481,9 +485,10 @@ def fig_schedule(result, c):
         for j in range(Z.shape[1]):
             ax.plot(x, Z[:, j], "o-", ms=3, color=plt.cm.viridis(j / max(Z.shape[1] - 1, 1)),
                     label=f"{sym} = {y[j]:.3g} {unit}")
-        ax.set_title(name)
+        unit = _gain_unit(name, result)
+        ax.set_title(f"{name} [{unit}]")
         ax.set_xlabel(xl)
-        ax.set_ylabel(f"{name} [{_gain_unit(name)}]")
+        ax.set_ylabel(f"{name} [{unit}]")
         ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4), useOffset=False)
         if len(x) <= 6:     # ticks at the grid positions (one position: one tick, not five crowded ones)
             ax.set_xticks(x, _tick_labels(x))
@@ -511,10 +516,18 @@ def constant_gains(tab: dict) -> dict[str, float]:
     return {n: float(np.asarray(v, float).flat[0]) for n, v in tab.items() if _constant(v)}
 
 
-def _gain_unit(name: str) -> str:
-    """SI unit of a gain (:func:`servo_design.results.gain_unit`, position loop)."""
+def _gain_unit(name: str, result=None) -> str:
+    """SI unit of a gain (:func:`servo_design.results.gain_unit`) in the loop of ``result``."""
     from ..results import gain_unit
-    return gain_unit(name)
+    if result is None:
+        return gain_unit(name)
+    return gain_unit(name, loop_signal(result), bool(getattr(result, "is_motor", False)))
+
+
+def loop_signal(result) -> str:
+    """The controlled signal of the run's loop (x_p, v_p, F_L or p_L), from its resolved parameters."""
+    from ..outputs.write import _controlled
+    return _controlled(result)
 
 
 # ---------------------------------------------------------------------------

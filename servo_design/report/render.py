@@ -168,6 +168,8 @@ def build_context(result, figures) -> dict[str, Any]:
         "load_unit": load_unit[0],
         "load_name": "load pressure p_L" if result.load_axis == "p_L" else "load force F_ext",
         "freq_checks": frequency_check_rows(result),
+        "control_laws": control_laws(result),
+        "knob_rows": knob_rows(result),
         "img": _img_data,
         "point_text": lambda p: _point_text(p, result.load_axis),
     }
@@ -189,6 +191,70 @@ def frequency_check_rows(result) -> list[dict[str, Any]]:
                      "controller": CONTROLLER_LABELS.get(fc.controller, fc.controller),
                      "flag_db": f"{FLAG_DB:g}", "flag_deg": f"{FLAG_DEG:g}"})
     return rows
+
+
+#: What each tuning knob of a design means (servo_design.design.schedule.TUNING_KNOBS).
+KNOB_MEANINGS = {"b": "set-point weight of the proportional term",
+                 "c": "set-point weight of the derivative term",
+                 "integral_cap": "the tuner's limit on w_c / w_i (integral corner below the crossover)",
+                 "w_hp": "corner of the pressure feedback's high-pass s/(s + w_hp)",
+                 "Q_integral_scale": "LQI weight on the integral of the error, relative to the default",
+                 "R_scale": "LQ weight on the valve command, relative to the default",
+                 "bandwidth_scale": "pole-placement bandwidth, relative to the default",
+                 "hydraulic_damping": "damping ratio placed on the hydraulic poles"}
+
+
+def knob_rows(result) -> list[dict[str, Any]]:
+    """Per controller and tuning knob: unit, meaning and the range over the grid (not gains of the law)."""
+    import numpy as np
+
+    from ..results import gain_unit, is_tuning_knob
+    from .plots import loop_signal
+    sig, motor = loop_signal(result), bool(getattr(result, "is_motor", False))
+    rows = []
+    for c in result.controllers:
+        for name, tab in (result.schedules.get(c) or {}).items():
+            if not is_tuning_knob(name):
+                continue
+            v = np.asarray(tab, float)
+            v = v[np.isfinite(v)]
+            lo, hi = (float(v.min()), float(v.max())) if v.size else (math.nan, math.nan)
+            rng = "n/a" if not v.size else (f"{lo:.4g}" if lo == hi else f"{lo:.4g} … {hi:.4g}")
+            rows.append({"controller": c, "name": name, "unit": gain_unit(name, sig, motor), "range": rng,
+                         "meaning": KNOB_MEANINGS.get(name, "")})
+    return rows
+
+
+def control_laws(result) -> list[dict[str, str]]:
+    """The control law of each controller as an equation, with its gains' units and sign conventions."""
+    from ..results import CONTROLLER_LABELS, gain_unit, is_tuning_knob
+    from .plots import loop_signal
+    sig, motor = loop_signal(result), bool(getattr(result, "is_motor", False))
+    out = []
+    for c in result.controllers:
+        tab = result.schedules.get(c) or {}
+        names = [n for n in tab if not is_tuning_knob(n)]
+        units = ", ".join(f"{n} [{gain_unit(n, sig, motor)}]" for n in names)
+        if "Kp" in tab:
+            law = (f"u_v = u_v0 + Kp (b r − y) + Ki ∫(r − y) dt + Kd s/(Tf s + 1) (c r − y)"
+                   + (" − K_pL s/(s + w_hp) p_L" if "K_pL" in tab else ""))
+            note = (f"y = {sig}, e = r − y; the pressure feedback subtracts (K_pL > 0 damps the hydraulic mode), "
+                    "p_L = p_A − α p_B" if "K_pL" in tab else f"y = {sig}, e = r − y")
+        elif "K_i" in tab:
+            states = [n[2:] for n in names if n.startswith("K_") and n != "K_i"]
+            law = ("u_v = u_v0 + z − Σ K_s (ŝ − s_0),  ż = K_i (r − " + sig + ")")
+            note = (f"s over {', '.join(states)}; ŝ the measured state or its observer estimate, s_0 its trim; "
+                    "z in valve-command units")
+        elif "k_r" in tab:
+            states = [n[2:] for n in names if n.startswith("K_") and n != "k_r"]
+            law = "u_v = u_v0 − Σ K_s (ŝ − s_0) + k_r (r − r_0)"
+            note = f"s over {', '.join(states)}; ŝ the measured state or its observer estimate, s_0 its trim"
+        else:
+            continue
+        out.append({"label": CONTROLLER_LABELS.get(c, c), "law": law, "units": units,
+                    "note": note + "; deviations from each grid point's trim (u_v0 the trimmed valve command); "
+                                   "u_v > 0 connects P→A and B→T (the piston extends), |u_v| ≤ the command limit"})
+    return out
 
 
 def split_columns(groups: list[tuple[str, list]]) -> list[list[tuple[str, list]]]:
