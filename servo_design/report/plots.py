@@ -148,8 +148,10 @@ def figure_jobs(result) -> list[tuple]:
                  fig_hydraulic_maps, ()))
     if result.controllers:
         jobs.append(("maps_design", "maps", "Margins and bandwidth over the grid",
-                     "Gain margin, phase margin and closed-loop bandwidth of each local design; hatched cells "
-                     "(or red crosses) fail the spec of that panel.", None, fig_design_maps, ()))
+                     "Gain margin, phase margin and closed-loop bandwidth of each local design, the values the "
+                     "verdict and the summary use: the worse of the continuous loop and the sampled loop (the "
+                     "controller with its hold). Hatched cells (red crosses when the grid has one row) fail "
+                     "that panel's spec, judged on the unrounded value.", None, fig_design_maps, ()))
     for c in result.controllers:
         if result.schedules.get(c):
             from ..results import is_tuning_knob
@@ -312,8 +314,9 @@ def _map(ax, result, Z, label, cmap="viridis", fail=None, fmt="{:.3g}"):
     if vmax - vmin <= 1e-6 * max(abs(vmax), abs(vmin), 1e-300):  # constant: avoid a 1e-12 offset colour bar
         span = abs(vmax) * 0.05 or 1.0
         vmin, vmax = vmin - span, vmax + span
-    m = ax.pcolormesh(_edges(x), _edges(y), Z.T, cmap=cmap, vmin=vmin, vmax=vmax, shading="flat")
-    cb = ax.figure.colorbar(m, ax=ax, pad=0.02)
+    m = ax.pcolormesh(_edges(x), _edges(y), Z.T, cmap=cmap, vmin=vmin, vmax=vmax, shading="flat",
+                      edgecolors="white", linewidth=0.4)
+    cb = ax.figure.colorbar(m, ax=ax, pad=0.02, fraction=0.08)
     cb.set_label(label)
     # tick labels with enough digits to tell neighbouring ticks apart (small ranges, e.g. zeta_h)
     from matplotlib.ticker import FormatStrFormatter
@@ -333,16 +336,16 @@ def _map(ax, result, Z, label, cmap="viridis", fail=None, fmt="{:.3g}"):
         ex, ey = _edges(x), _edges(y)
         for i, j in zip(*np.nonzero(fail)):
             ax.add_patch(plt.Rectangle((ex[i], ey[j]), ex[i + 1] - ex[i], ey[j + 1] - ey[j], fill=False,
-                                       hatch="///", edgecolor="#d62728", lw=0))
+                                       hatch="///", edgecolor="#d62728", lw=1.2))
     if nx * nl <= 40 and nx <= 7:
         # the values in the cells, in a font that fits the cell width (DejaVu Sans: digits 0.64 em,
         # a point 0.32 em), none below 5 pt
         texts = [["n/a" if not np.isfinite(Z[i, j]) else fmt.format(Z[i, j]) for j in range(nl)] for i in range(nx)]
         cell_pt = ax.get_position().width * ax.figure.get_figwidth() * 72 / nx
         em = max(sum(0.32 if ch in ".,:;" else 0.64 for ch in t) for row in texts for t in row)
-        size = min(6.5, 0.85 * cell_pt / em)
+        size = min(6.5, 0.7 * cell_pt / em)      # 30 % of the cell left free: neighbours never touch
         norm = (Z - vmin) / (vmax - vmin)
-        for i in range(nx) if size >= 5.0 else ():
+        for i in range(nx) if size >= 4.5 else ():
             for j in range(nl):
                 dark = np.isfinite(norm[i, j]) and norm[i, j] < 0.45
                 ax.text(x[i], y[j], texts[i][j], ha="center", va="center", fontsize=size,
@@ -443,9 +446,15 @@ def fig_hydraulic_maps(result):
     return fig
 
 
-_DESIGN_COLS = (("gain_margin", "gain margin [dB]", lambda d: d.gain_margin_db, "{:.1f}"),
-                ("phase_margin", "phase margin [deg]", lambda d: d.phase_margin_deg, "{:.0f}"),
-                ("bandwidth", "bandwidth [Hz]", lambda d: d.bandwidth_hz, "{:.1f}"))
+def _verdict_value(key):
+    """The value the verdict and the summary use: the worse of the continuous and the sampled loop."""
+    from ..results import _achieved
+    return lambda d: _achieved(d, key)
+
+
+_DESIGN_COLS = (("gain_margin", "gain margin [dB]", _verdict_value("gain_margin"), "{:.1f}"),
+                ("phase_margin", "phase margin [deg]", _verdict_value("phase_margin"), "{:.0f}"),
+                ("bandwidth", "bandwidth [Hz]", _verdict_value("bandwidth"), "{:.1f}"))
 
 
 def fig_design_maps(result):
