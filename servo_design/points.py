@@ -88,7 +88,7 @@ def point_label(p: PointEntry, load_axis: str, plant=None) -> str:
     """Human label of a point in engineering units (``plant`` a motor: load torque; with an
     environment spring: the force on it at rest, F_L)."""
     if plant is not None and plant.is_motor:
-        load = f"p_L = {p.p_L / 1e5:.1f} bar" if load_axis == "p_L" else f"load torque {p.F_ext:.3g} N m"
+        load = f"p_L = {p.p_L / 1e5:.1f} bar" if load_axis == "p_L" else f"load torque {p.F_ext:.3g} N·m"
         return f"#{p.index}: {load}"
     load = f"p_L = {p.p_L / 1e5:.1f} bar" if load_axis == "p_L" else f"F = {p.F_ext / 1e3:.2f} kN"
     if plant is not None and plant.environment.stiffness > 0:

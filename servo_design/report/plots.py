@@ -260,13 +260,13 @@ def _safe(s: str) -> str:
 def _axes_info(result):
     motor = bool(getattr(result, "is_motor", False))
     if motor:                       # a motor: shaft angle and load torque
-        x, xlab = np.asarray(result.grid["positions"]) * 180 / np.pi, "shaft angle [deg]"
+        x, xlab = np.asarray(result.grid["positions"], float), "shaft angle θ [rad]"
     else:
         x, xlab = np.asarray(result.grid["positions"]) * 1e3, "piston position x_p [mm]"
     if result.load_axis == "p_L":
         y, ylab = np.asarray(result.grid["loads"]) / 1e5, "load pressure p_L [bar]"
     elif motor:
-        y, ylab = np.asarray(result.grid["loads"]), "load torque [N m]"
+        y, ylab = np.asarray(result.grid["loads"]), "load torque T_L [N·m]"
     else:
         y, ylab = np.asarray(result.grid["loads"]) / 1e3, "load force F_ext [kN]"
     return x, y, xlab, ylab
@@ -486,20 +486,26 @@ def fig_schedule(result, c):
     nrow = int(np.ceil(len(names) / ncol))
     fig, axs = _figure("schedule", nrow, ncol, 2.2 * nrow + 0.2)
     x, y, xl, yl = _axes_info(result)
-    unit = "bar" if result.load_axis == "p_L" else "kN"
-    sym = "p_L" if result.load_axis == "p_L" else "F"
+    motor = bool(getattr(result, "is_motor", False))
+    unit = "bar" if result.load_axis == "p_L" else ("N·m" if motor else "kN")
+    sym = "p_L" if result.load_axis == "p_L" else ("T_L" if motor else "F")
     for k, name in enumerate(names):
         ax = axs[k // ncol, k % ncol]
         Z = np.asarray(tab[name], float)
-        for j in range(Z.shape[1]):
-            ax.plot(x, Z[:, j], "o-", ms=3, color=plt.cm.viridis(j / max(Z.shape[1] - 1, 1)),
-                    label=f"{sym} = {y[j]:.3g} {unit}")
-        unit = _gain_unit(name, result)
-        ax.set_title(f"{name} [{unit}]")
-        ax.set_xlabel(xl)
-        ax.set_ylabel(f"{name} [{unit}]")
+        if len(x) == 1 and Z.shape[1] > 1:      # one position (a motor, a speed drive): the gain over the load
+            ax.plot(y, Z[0, :], "o-", ms=3, color=COLORS[0])
+        else:
+            for j in range(Z.shape[1]):
+                ax.plot(x, Z[:, j], "o-", ms=3, color=plt.cm.viridis(j / max(Z.shape[1] - 1, 1)),
+                        label=f"{sym} = {y[j]:.3g} {unit}")
+        gunit = _gain_unit(name, result)
+        ax.set_title(f"{name} [{gunit}]")
+        ax.set_xlabel(yl if len(x) == 1 and Z.shape[1] > 1 else xl)
+        ax.set_ylabel(f"{name} [{gunit}]")
         ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4), useOffset=False)
-        if len(x) <= 6:     # ticks at the grid positions (one position: one tick, not five crowded ones)
+        if len(x) == 1 and Z.shape[1] > 1:
+            ax.set_xticks(y, _tick_labels(y))
+        elif len(x) <= 6:     # ticks at the grid positions (one position: one tick, not five crowded ones)
             ax.set_xticks(x, _tick_labels(x))
         else:               # (a reused figure may hold the fixed ticks of an earlier call)
             from matplotlib.ticker import AutoLocator, ScalarFormatter
@@ -731,7 +737,7 @@ def fig_steps(result, d):
 # ---------------------------------------------------------------------------
 #: Display unit and factor (SI -> display) of a controlled signal in the frequency-check figure.
 _FRF_UNITS = {"x_p": ("mm", 1e3), "v_p": ("mm/s", 1e3), "F_L": ("kN", 1e-3), "p_L": ("bar", 1e-5)}
-_FRF_MOTOR_UNITS = {"x_p": ("deg", 180.0 / np.pi), "v_p": ("rpm", 30.0 / np.pi)}
+_FRF_MOTOR_UNITS = {"x_p": ("rad", 1.0), "v_p": ("rpm", 30.0 / np.pi)}
 
 
 def frequency_check_points(result) -> list:

@@ -135,14 +135,14 @@ def build_context(result, figures) -> dict[str, Any]:
     for fref in secs.get("detail", []):
         by_point.setdefault(fref.point, []).append(fref)
     nx, nl = result.shape
-    load_unit = ("bar", 1e-5) if result.load_axis == "p_L" else ("kN", 1e-3)
-    details = []
     motor = bool(getattr(result, "is_motor", False))
+    load_unit, load_name, pos = loop_units(result)
+    details = []
     judged = {(v.point, v.controller, v.label): [f["text"] for f in v.failures] for v in result.verification_runs}
     for d in result.details:
         p = result.points[d.index]
         details.append({"index": d.index, "label": d.label, "figures": by_point.get(d.index, []),
-                        "designs": p.designs, "point": p,
+                        "designs": p.designs, "point": p, "load_text": load_text(p, motor),
                         "traces": [{"controller": t.controller, "label": t.label,
                                     "failures": [x.split(": ", 1)[-1] for x in
                                                  judged.get((d.index, t.controller, t.label), [])],
@@ -162,16 +162,21 @@ def build_context(result, figures) -> dict[str, Any]:
         "details": details,
         "param_groups": groups,
         "param_columns": split_columns(list(groups.items())),
-        "grid_text": f"{nx} positions x {nl} {'load pressures' if result.load_axis == 'p_L' else 'load forces'}",
+        "grid_text": (f"{nx} {pos['plural'] if nx > 1 else pos['singular']} x {nl} "
+                      f"{'load pressure' if result.load_axis == 'p_L' else 'load ' + load_name.split(' ')[1]}"
+                      f"{'s' if nl > 1 else ''}"),
         "positions_mm": [v * 1e3 for v in result.grid["positions"]],
+        "pos": pos,
+        "positions_disp": [v * pos["factor"] for v in result.grid["positions"]],
         "loads_disp": [v * load_unit[1] for v in result.grid["loads"]],
         "load_unit": load_unit[0],
-        "load_name": "load pressure p_L" if result.load_axis == "p_L" else "load force F_ext",
+        "load_factor": load_unit[1],
+        "load_name": load_name,
         "freq_checks": frequency_check_rows(result),
         "control_laws": control_laws(result),
         "knob_rows": knob_rows(result),
         "img": _img_data,
-        "point_text": lambda p: _point_text(p, result.load_axis),
+        "point_text": lambda p: _point_text(p, result.load_axis, motor),
     }
 
 
@@ -272,7 +277,36 @@ def split_columns(groups: list[tuple[str, list]]) -> list[list[tuple[str, list]]
     return [groups[:cut], groups[cut:]]
 
 
-def _point_text(p, load_axis: str) -> str:
+def loop_units(result) -> tuple[tuple[str, float], str, dict[str, Any]]:
+    """((load unit, SI factor), load name, position axis) in the actuator's own units.
+
+    A cylinder: position x_p [mm], external force [kN]; a motor: shaft angle [rad] and load
+    torque [N·m] (its "position" and "force" slots hold an angle and a torque).
+    """
+    motor = bool(getattr(result, "is_motor", False))
+    if result.load_axis == "p_L":
+        load_unit, load_name = ("bar", 1e-5), "load pressure p_L"
+    elif motor:
+        load_unit, load_name = ("N·m", 1.0), "load torque T_L"
+    else:
+        load_unit, load_name = ("kN", 1e-3), "load force F_ext"
+    if motor:
+        pos = {"name": "shaft angle θ", "unit": "rad", "factor": 1.0, "col": "θ [rad]", "singular": "shaft angle",
+               "plural": "shaft angles"}
+    else:
+        pos = {"name": "x_p", "unit": "mm", "factor": 1e3, "col": "x_p [mm]", "singular": "position",
+               "plural": "positions"}
+    return load_unit, load_name, pos
+
+
+def load_text(p, motor: bool = False) -> str:
+    """The external load of a point: a force [kN], or a motor's load torque [N·m]."""
+    return f"load torque T_L = {p.F_ext:.3g} N·m" if motor else f"F_ext = {p.F_ext / 1e3:.3g} kN"
+
+
+def _point_text(p, load_axis: str, motor: bool = False) -> str:
+    if motor:
+        return f"p_L = {p.p_L / 1e5:.1f} bar" if load_axis == "p_L" else f"load torque {p.F_ext:.3g} N·m"
     load = f"p_L = {p.p_L / 1e5:.1f} bar" if load_axis == "p_L" else f"F = {p.F_ext / 1e3:.2f} kN"
     return f"x_p = {p.x_p * 1e3:.1f} mm, {load}"
 
