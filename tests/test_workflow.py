@@ -77,9 +77,33 @@ def test_every_output_is_written(done):
     from pypdf import PdfReader
     pages = [p.extract_text() for p in PdfReader(str(out / "report.pdf")).pages]
     heads = ["1 Summary", "2 System description", "4 Maps", "5 Gain schedules", "6.1 Operating point",
-             "6.2 Operating point", "7 All grid points", "8 Warnings"]
+             "6.2 Operating point", "7 All grid points", "8 Linearization checked", "9 Warnings"]
     first = [next(i for i, t in enumerate(pages) if h in t) for h in heads]
     assert first == sorted(first) and len(set(first)) == len(first)
+
+
+def test_frequency_check_is_in_results_json_for_each_detail_point(done):
+    _, out = done
+    doc = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    assert doc["detail_points"]
+    for p in doc["operating_points"]:
+        fc = p["frequency_check"]
+        if p["index"] not in doc["detail_points"]:
+            assert fc is None
+            continue
+        assert fc["amplitude"] > 0 and fc["signal"] == "x_p"
+        # every frequency at most 0.5 f_h, the largest deviations among the listed ones
+        assert max(fc["frequencies_hz"]) <= 0.5 * p["natural_frequency_hz"]
+        k = int(np.argmax(np.abs(fc["deviation_db"])))
+        assert (fc["max_db"], fc["f_db_hz"]) == (fc["deviation_db"][k], fc["frequencies_hz"][k])
+        k = int(np.argmax(np.abs(fc["deviation_deg"])))
+        assert (fc["max_deg"], fc["f_deg_hz"]) == (fc["deviation_deg"][k], fc["frequencies_hz"][k])
+        # flagged exactly beyond 0.5 dB or 3 deg, and then a warning names the point
+        assert fc["flagged"] == (abs(fc["max_db"]) > 0.5 or abs(fc["max_deg"]) > 3.0)
+        said = [w for w in doc["warnings"] if w.startswith(f"Linearization check at point {p['index']} ")]
+        assert len(said) == int(fc["flagged"])
+    html = (out / "report.html").read_text(encoding="utf-8")
+    assert 'id="frequency-check"' in html and "frequency_check" in html
 
 
 def test_results_json_validates_against_the_schema(done):

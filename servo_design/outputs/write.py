@@ -71,6 +71,12 @@ def _nonfinite_summary(paths: list[str]) -> list[str]:
             ctrl = re.search(r"designs\.([^.]+)\.", key)
             family = "step" if metric in ("rise_time_s", "overshoot_pct", "settling_time_s") else metric
             merged.setdefault((section, ctrl.group(1) if ctrl else "", n, family), []).append(metric)
+        elif re.fullmatch(r"operating_points\[\*\]\.designs\.[^.]+\.gains\.\w+", key):
+            ctrl, name = key.split(".")[2], key.split(".")[-1]
+            why = (": the tuner put no limit on w_c / w_i there" if name == "integral_cap" else
+                   "; check that design's gains")
+            out.append(f"The {ctrl} design's {name} is infinite or undefined at {n} grid point{'s' if n > 1 else ''}"
+                       f"{why}. results.json holds null there and the report n/a.")
         else:
             out.append(f"results.json: {key} is not a finite number (NaN or infinite) at {n} "
                        f"place{'s' if n > 1 else ''} and is written as null; the report shows n/a there.")
