@@ -189,11 +189,6 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
                 prog.advance()
             details.append(dp)
 
-    prog.stage("Linearization check (sinestream)", total=1)
-    with timer("frequency check"):
-        warnings += check_details(plant, lin, details, points, designs, controllers, specs_obj.controlled)
-    prog.done()
-
     sensor = sensor_from_config(getattr(config, "sensor", None))
     prog.stage("Nonlinear verification", total=len(points) * len(controllers) * len(scenarios))
     with timer("nonlinear verification"):
@@ -209,6 +204,12 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
     prog.stage("Local designs, nonlinear step", total=len(points) * len(controllers))
     with timer("local nonlinear checks"):
         local_checks(plant, lin, designs, points, controllers, warnings, prog)
+
+    # after the verification: the compiled simulator is loaded by then, so this stage costs only its runs
+    prog.stage("Linearization check (sinestream)", total=1)
+    with timer("frequency check"):
+        warnings += check_details(plant, lin, details, points, designs, controllers, specs_obj.controlled)
+    prog.done()
 
     assemble(points, controllers, runs, mids, between, (positions.size, loads.size),
              lambda ab: _refined_label(fine, ab, plant))

@@ -156,6 +156,34 @@ def sinestream(f_h: float, sample_time: float, n: int = N_FREQUENCIES, low: floa
     return 1.0 / (periods * sample_time), periods
 
 
+def sinestream_signal(periods, sample_time: float, amplitude: float) -> tuple[np.ndarray, list[tuple[int, int, int]]]:
+    """(samples of the excitation [-], measured windows (first, end, samples per period)) of a sinestream.
+
+    The frequencies follow one another in one signal, each sine starting at phase 0 (so the
+    signal is continuous across a change), :data:`SETTLE_CYCLES` periods (at least
+    :data:`MIN_SETTLE_S`) before its :data:`MEASURED_CYCLES` measured periods; a last zero sample
+    ends it.
+    """
+    d, windows, k0 = [], [], 0
+    for N in periods:
+        N = int(N)
+        settle = max(SETTLE_CYCLES, int(np.ceil(MIN_SETTLE_S / (N * sample_time))))
+        n = (settle + MEASURED_CYCLES) * N
+        d.append(amplitude * np.sin(2.0 * np.pi * np.arange(n) / N))
+        windows.append((k0 + settle * N, k0 + n, N))
+        k0 += n
+    return np.concatenate(d + [np.zeros(1)]), windows
+
+
+def correlate(y, u, windows) -> np.ndarray:
+    """Y(w) / U(w) per window: the DFT coefficients at the window's frequency (whole periods, no leakage)."""
+    est = np.empty(len(windows), complex)
+    for m, (a, b, N) in enumerate(windows):
+        e = np.exp(-2j * np.pi * np.arange(b - a) / N)        # a starts a whole period: phase 0
+        est[m] = np.dot(y[a:b], e) / np.dot(u[a:b], e)
+    return est
+
+
 def frequency_check(plant, lin, point: PointEntry, controller, signal: str = "x_p", *,
                     amplitude: float = AMPLITUDE, n_frequencies: int = N_FREQUENCIES,
                     f_h: float | None = None) -> FrequencyCheck:
@@ -193,26 +221,14 @@ def frequency_check(plant, lin, point: PointEntry, controller, signal: str = "x_
     freqs, periods = sinestream(fh, T, n_frequencies)
     r0 = float(point.x_p) if signal == "x_p" else signal_at_rest(plant, point, signal)
     ctrl = excitation_controller(controller, r0)
-    # one run, the frequencies in succession, each sine starting at phase 0 (continuous across changes)
-    d, windows, k0 = [], [], 0
-    for N in periods:
-        settle = max(SETTLE_CYCLES, int(np.ceil(MIN_SETTLE_S / (N * T))))
-        n = (settle + MEASURED_CYCLES) * N
-        d.append(amplitude * np.sin(2.0 * np.pi * np.arange(n) / N))
-        windows.append((k0 + settle * N, k0 + n, N))
-        k0 += n
-    d = np.concatenate(d + [np.zeros(1)])
+    d, windows = sinestream_signal(periods, T, amplitude)
     t = np.arange(d.size) * T
     sc = SampledScenario(duration=float(t[-1]), start=float(point.x_p), signal="u_v",
                          load_force=float(point.F_ext - plant.load.force), times=tuple(t), values=tuple(d))
     res = simulate(plant, ctrl, sc)
     if res.info.get("solver_failed") or len(res.t) < t.size:
         raise RuntimeError(f"point {point.index}: the sinestream run failed ({res.info.get('message')})")
-    y, u = np.asarray(res.signal(signal), float), np.asarray(res.u, float)
-    est = np.empty(len(windows), complex)
-    for m, (a, b, N) in enumerate(windows):
-        e = np.exp(-2j * np.pi * np.arange(b - a) / N)        # a starts a whole period: phase 0
-        est[m] = np.dot(y[a:b], e) / np.dot(u[a:b], e)
+    est = correlate(np.asarray(res.signal(signal), float), np.asarray(res.u, float), windows)
     P = plant_for(lin, point.grid_index, [signal])
     G = ct.ss(P.A, P.B, P.C, P.D)
     lin_d = np.asarray(ct.c2d(G, T, "zoh")(np.exp(2j * np.pi * freqs * T))).ravel()
