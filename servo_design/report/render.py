@@ -241,7 +241,7 @@ def control_laws(result) -> list[dict[str, str]]:
         names = [n for n in tab if not is_tuning_knob(n)]
         units = ", ".join(f"{n} [{gain_unit(n, sig, motor)}]" for n in names)
         if "Kp" in tab:
-            law = (f"u_v = u_v0 + Kp (b r − y) + Ki ∫(r − y) dt + Kd s/(Tf s + 1) (c r − y)"
+            law = ("u_v = u_v0 + Kp (b r − y) + Ki ∫(r − y) dt + Kd s/(Tf s + 1) (c r − y)"
                    + (" − K_pL s/(s + w_hp) p_L" if "K_pL" in tab else ""))
             note = (f"y = {sig}, e = r − y; the pressure feedback subtracts (K_pL > 0 damps the hydraulic mode), "
                     "p_L = p_A − α p_B" if "K_pL" in tab else f"y = {sig}, e = r − y")
