@@ -49,6 +49,10 @@ def test_example_runs_to_a_complete_report(name, tmp_path, capsys):
     details = doc["detail_points"]
     for i in details:
         assert f'id="point-{i}"' in html
+        # every linearization with plots is checked against the nonlinear plant
+        fc = doc["operating_points"][i]["frequency_check"]
+        assert fc is not None and fc["frequencies_hz"] and fc["amplitude"] > 0, i
+    assert ('id="frequency-check"' in html) == bool(details)
     figures = sorted((out / "figures").glob("*.png"))
     assert figures
     # every figure is embedded (base64 PNG), once each; no link out of the file

@@ -86,6 +86,7 @@ def test_frequency_check_is_in_results_json_for_each_detail_point(done):
     _, out = done
     doc = json.loads((out / "results.json").read_text(encoding="utf-8"))
     assert doc["detail_points"]
+    flagged = []
     for p in doc["operating_points"]:
         fc = p["frequency_check"]
         if p["index"] not in doc["detail_points"]:
@@ -98,10 +99,17 @@ def test_frequency_check_is_in_results_json_for_each_detail_point(done):
         assert (fc["max_db"], fc["f_db_hz"]) == (fc["deviation_db"][k], fc["frequencies_hz"][k])
         k = int(np.argmax(np.abs(fc["deviation_deg"])))
         assert (fc["max_deg"], fc["f_deg_hz"]) == (fc["deviation_deg"][k], fc["frequencies_hz"][k])
-        # flagged exactly beyond 0.5 dB or 3 deg, and then a warning names the point
+        # flagged exactly beyond 0.5 dB or 3 deg, and then the warning names the point
         assert fc["flagged"] == (abs(fc["max_db"]) > 0.5 or abs(fc["max_deg"]) > 3.0)
-        said = [w for w in doc["warnings"] if w.startswith(f"Linearization check at point {p['index']} ")]
-        assert len(said) == int(fc["flagged"])
+        if fc["flagged"]:
+            flagged.append(p["index"])
+    said = [w for w in doc["warnings"] if w.startswith("Linearization check")]
+    if len(flagged) > 1:
+        assert len(said) == 1 and f"at {len(flagged)} of {len(doc['detail_points'])} detail points (" \
+            f"{', '.join(map(str, flagged))})" in said[0]
+    else:
+        assert len(said) == len(flagged) and all(w.startswith(f"Linearization check at point {i} ")
+                                                 for w, i in zip(said, flagged))
     html = (out / "report.html").read_text(encoding="utf-8")
     assert 'id="frequency-check"' in html and "frequency_check" in html
 

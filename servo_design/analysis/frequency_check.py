@@ -263,7 +263,7 @@ def check_details(plant, lin, details, points, designs, controllers, signal: str
     """
     from .loops import design_at
     by_index = {p.index: p for p in points}
-    out = []
+    out, wheres = [], {}
     for dp in details:
         p = by_index[dp.index]
         num, _, rest = dp.label.partition(": ")
@@ -277,8 +277,27 @@ def check_details(plant, lin, details, points, designs, controllers, signal: str
                 out.append(f"Linearization check at {where}: the sinestream with the {c} design could not be "
                            f"evaluated ({type(exc).__name__}: {exc}); this point's linear model is unchecked.")
                 continue
-            text = check_text(dp.frequency_check, where)
-            if text:
-                out.append(text)
+            wheres[dp.index] = where
             break
+    checks = [dp.frequency_check for dp in details if dp.frequency_check is not None]
+    flagged = [fc for fc in checks if fc.flagged]
+    if len(flagged) == 1:
+        out.append(check_text(flagged[0], wheres[flagged[0].point]))
+    elif flagged:
+        out.append(summary_text(flagged, len(checks), wheres))
     return out
+
+
+def summary_text(flagged: list[FrequencyCheck], n_checked: int, wheres: dict[int, str]) -> str:
+    """One warning sentence for several flagged points: which, and the worst deviations where."""
+    wdb = max(flagged, key=lambda fc: abs(fc.max_db))
+    wdeg = max(flagged, key=lambda fc: abs(fc.max_deg))
+    fc0 = flagged[0]
+    return (f"Linearization check: at {len(flagged)} of {n_checked} detail points "
+            f"({', '.join(str(fc.point) for fc in flagged)}) the nonlinear plant's frequency response from the "
+            f"valve command to {fc0.signal} departs from the linear model by more than {FLAG_DB:g} dB or "
+            f"{FLAG_DEG:g} deg below 0.5 f_h (sine of {100 * fc0.amplitude:g} % valve command); worst "
+            f"{wdb.max_db:+.2f} dB at {wdb.f_db_hz:.3g} Hz at {wheres[wdb.point]} and {wdeg.max_deg:+.1f} deg at "
+            f"{wdeg.f_deg_hz:.3g} Hz at {wheres[wdeg.point]}. The margins there rest on a linear model the plant "
+            f"does not follow at this amplitude: trust the nonlinear verification runs more than the linear "
+            f"margins (the report's linearization check shows the curves).")
