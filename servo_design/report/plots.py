@@ -148,17 +148,29 @@ def figure_jobs(result) -> list[tuple]:
                  fig_hydraulic_maps, ()))
     if result.controllers:
         jobs.append(("maps_design", "maps", "Margins and bandwidth over the grid",
-                     "Gain margin, phase margin and closed-loop bandwidth of each local design; hatched cells "
-                     "(or red crosses) fail the spec of that panel.", None, fig_design_maps, ()))
+                     "Gain margin, phase margin and closed-loop bandwidth of each local design, the values the "
+                     "verdict and the summary use: the worse of the continuous loop and the sampled loop (the "
+                     "controller with its hold). Hatched cells (red crosses when the grid has one row) fail "
+                     "that panel's spec, judged on the unrounded value.", None, fig_design_maps, ()))
     for c in result.controllers:
         if result.schedules.get(c):
-            const = constant_gains(result.schedules[c])
-            fixed = ("; the same at every point: " + ", ".join(f"{n} = {v:.4g}" for n, v in const.items())
-                     if const else "")
+            from ..results import is_tuning_knob
+            const = {n: v for n, v in constant_gains(result.schedules[c]).items() if not is_tuning_knob(n)}
+            fixed = ("; the same at every point: " + ", ".join(f"{n} = {v:.4g} {_gain_unit(n, result)}"
+                                                               for n, v in const.items()) if const else "")
+            fixed += "; the tuning knobs are in the table above"
             jobs.append((f"schedule_{_safe(c)}", "schedule", f"Gain schedule: {clabel(c)}",
                          f"Gains of the local {clabel(c)} designs over the grid; the scheduled controller "
                          f"interpolates them multilinearly and holds the nearest value outside{fixed}.", None,
                          fig_schedule, (c,)))
+    if frequency_check_points(result):
+        jobs.append(("frequency_check", "freqcheck", "Linear plant against the nonlinear plant",
+                     "Lines: the linear plant from the valve command to the controlled signal at each detail "
+                     "point (the linearization the design used); circles: the sinestream estimate on the "
+                     "nonlinear plant (closed loop, one small sine of the valve command per frequency, "
+                     "correlated at its frequency). Right: their ratio against the linear plant with the "
+                     "controller's hold, the figure the check judges; the band is the flag limit, the dotted "
+                     "lines 0.5 f_h of each point.", None, fig_frequency_check, ()))
     for k, d in enumerate(result.details):
         if d.loops:
             jobs.append((f"point{d.index}_bode", "detail", f"Open-loop Bode, {d.label}",
@@ -248,13 +260,13 @@ def _safe(s: str) -> str:
 def _axes_info(result):
     motor = bool(getattr(result, "is_motor", False))
     if motor:                       # a motor: shaft angle and load torque
-        x, xlab = np.asarray(result.grid["positions"]) * 180 / np.pi, "shaft angle [deg]"
+        x, xlab = np.asarray(result.grid["positions"], float), "shaft angle θ [rad]"
     else:
         x, xlab = np.asarray(result.grid["positions"]) * 1e3, "piston position x_p [mm]"
     if result.load_axis == "p_L":
         y, ylab = np.asarray(result.grid["loads"]) / 1e5, "load pressure p_L [bar]"
     elif motor:
-        y, ylab = np.asarray(result.grid["loads"]), "load torque [N m]"
+        y, ylab = np.asarray(result.grid["loads"]), "load torque T_L [N·m]"
     else:
         y, ylab = np.asarray(result.grid["loads"]) / 1e3, "load force F_ext [kN]"
     return x, y, xlab, ylab
@@ -302,8 +314,9 @@ def _map(ax, result, Z, label, cmap="viridis", fail=None, fmt="{:.3g}"):
     if vmax - vmin <= 1e-6 * max(abs(vmax), abs(vmin), 1e-300):  # constant: avoid a 1e-12 offset colour bar
         span = abs(vmax) * 0.05 or 1.0
         vmin, vmax = vmin - span, vmax + span
-    m = ax.pcolormesh(_edges(x), _edges(y), Z.T, cmap=cmap, vmin=vmin, vmax=vmax, shading="flat")
-    cb = ax.figure.colorbar(m, ax=ax, pad=0.02)
+    m = ax.pcolormesh(_edges(x), _edges(y), Z.T, cmap=cmap, vmin=vmin, vmax=vmax, shading="flat",
+                      edgecolors="white", linewidth=0.4)
+    cb = ax.figure.colorbar(m, ax=ax, pad=0.02, fraction=0.08)
     cb.set_label(label)
     # tick labels with enough digits to tell neighbouring ticks apart (small ranges, e.g. zeta_h)
     from matplotlib.ticker import FormatStrFormatter
@@ -323,16 +336,16 @@ def _map(ax, result, Z, label, cmap="viridis", fail=None, fmt="{:.3g}"):
         ex, ey = _edges(x), _edges(y)
         for i, j in zip(*np.nonzero(fail)):
             ax.add_patch(plt.Rectangle((ex[i], ey[j]), ex[i + 1] - ex[i], ey[j + 1] - ey[j], fill=False,
-                                       hatch="///", edgecolor="#d62728", lw=0))
+                                       hatch="///", edgecolor="#d62728", lw=1.2))
     if nx * nl <= 40 and nx <= 7:
         # the values in the cells, in a font that fits the cell width (DejaVu Sans: digits 0.64 em,
         # a point 0.32 em), none below 5 pt
         texts = [["n/a" if not np.isfinite(Z[i, j]) else fmt.format(Z[i, j]) for j in range(nl)] for i in range(nx)]
         cell_pt = ax.get_position().width * ax.figure.get_figwidth() * 72 / nx
         em = max(sum(0.32 if ch in ".,:;" else 0.64 for ch in t) for row in texts for t in row)
-        size = min(6.5, 0.85 * cell_pt / em)
+        size = min(6.5, 0.7 * cell_pt / em)      # 30 % of the cell left free: neighbours never touch
         norm = (Z - vmin) / (vmax - vmin)
-        for i in range(nx) if size >= 5.0 else ():
+        for i in range(nx) if size >= 4.5 else ():
             for j in range(nl):
                 dark = np.isfinite(norm[i, j]) and norm[i, j] < 0.45
                 ax.text(x[i], y[j], texts[i][j], ha="center", va="center", fontsize=size,
@@ -433,9 +446,15 @@ def fig_hydraulic_maps(result):
     return fig
 
 
-_DESIGN_COLS = (("gain_margin", "gain margin [dB]", lambda d: d.gain_margin_db, "{:.1f}"),
-                ("phase_margin", "phase margin [deg]", lambda d: d.phase_margin_deg, "{:.0f}"),
-                ("bandwidth", "bandwidth [Hz]", lambda d: d.bandwidth_hz, "{:.1f}"))
+def _verdict_value(key):
+    """The value the verdict and the summary use: the worse of the continuous and the sampled loop."""
+    from ..results import _achieved
+    return lambda d: _achieved(d, key)
+
+
+_DESIGN_COLS = (("gain_margin", "gain margin [dB]", _verdict_value("gain_margin"), "{:.1f}"),
+                ("phase_margin", "phase margin [deg]", _verdict_value("phase_margin"), "{:.0f}"),
+                ("bandwidth", "bandwidth [Hz]", _verdict_value("bandwidth"), "{:.1f}"))
 
 
 def fig_design_maps(result):
@@ -458,26 +477,35 @@ def fig_design_maps(result):
 
 
 def fig_schedule(result, c):
-    tab = result.schedules[c]
-    # a gain constant over the whole grid carries no schedule: named in the caption, not drawn
+    from ..results import is_tuning_knob
+    tab = {n: v for n, v in result.schedules[c].items() if not is_tuning_knob(n)} or result.schedules[c]
+    # a gain constant over the whole grid carries no schedule: named in the caption, not drawn;
+    # tuning knobs are not gains of the law: the report lists them in a table
     names = [n for n in tab if not _constant(tab[n])] or list(tab)[:1]
     ncol = min(3, len(names))
     nrow = int(np.ceil(len(names) / ncol))
     fig, axs = _figure("schedule", nrow, ncol, 2.2 * nrow + 0.2)
     x, y, xl, yl = _axes_info(result)
-    unit = "bar" if result.load_axis == "p_L" else "kN"
-    sym = "p_L" if result.load_axis == "p_L" else "F"
+    motor = bool(getattr(result, "is_motor", False))
+    unit = "bar" if result.load_axis == "p_L" else ("N·m" if motor else "kN")
+    sym = "p_L" if result.load_axis == "p_L" else ("T_L" if motor else "F")
     for k, name in enumerate(names):
         ax = axs[k // ncol, k % ncol]
         Z = np.asarray(tab[name], float)
-        for j in range(Z.shape[1]):
-            ax.plot(x, Z[:, j], "o-", ms=3, color=plt.cm.viridis(j / max(Z.shape[1] - 1, 1)),
-                    label=f"{sym} = {y[j]:.3g} {unit}")
-        ax.set_title(name)
-        ax.set_xlabel(xl)
-        ax.set_ylabel(f"{name} [{_gain_unit(name)}]")
+        if len(x) == 1 and Z.shape[1] > 1:      # one position (a motor, a speed drive): the gain over the load
+            ax.plot(y, Z[0, :], "o-", ms=3, color=COLORS[0])
+        else:
+            for j in range(Z.shape[1]):
+                ax.plot(x, Z[:, j], "o-", ms=3, color=plt.cm.viridis(j / max(Z.shape[1] - 1, 1)),
+                        label=f"{sym} = {y[j]:.3g} {unit}")
+        gunit = _gain_unit(name, result)
+        ax.set_title(f"{name} [{gunit}]")
+        ax.set_xlabel(yl if len(x) == 1 and Z.shape[1] > 1 else xl)
+        ax.set_ylabel(f"{name} [{gunit}]")
         ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4), useOffset=False)
-        if len(x) <= 6:     # ticks at the grid positions (one position: one tick, not five crowded ones)
+        if len(x) == 1 and Z.shape[1] > 1:
+            ax.set_xticks(y, _tick_labels(y))
+        elif len(x) <= 6:     # ticks at the grid positions (one position: one tick, not five crowded ones)
             ax.set_xticks(x, _tick_labels(x))
         else:               # (a reused figure may hold the fixed ticks of an earlier call)
             from matplotlib.ticker import AutoLocator, ScalarFormatter
@@ -503,10 +531,18 @@ def constant_gains(tab: dict) -> dict[str, float]:
     return {n: float(np.asarray(v, float).flat[0]) for n, v in tab.items() if _constant(v)}
 
 
-def _gain_unit(name: str) -> str:
-    """SI unit of a gain (:func:`servo_design.results.gain_unit`, position loop)."""
+def _gain_unit(name: str, result=None) -> str:
+    """SI unit of a gain (:func:`servo_design.results.gain_unit`) in the loop of ``result``."""
     from ..results import gain_unit
-    return gain_unit(name)
+    if result is None:
+        return gain_unit(name)
+    return gain_unit(name, loop_signal(result), bool(getattr(result, "is_motor", False)))
+
+
+def loop_signal(result) -> str:
+    """The controlled signal of the run's loop (x_p, v_p, F_L or p_L), from its resolved parameters."""
+    from ..outputs.write import _controlled
+    return _controlled(result)
 
 
 # ---------------------------------------------------------------------------
@@ -693,4 +729,80 @@ def fig_steps(result, d):
     fig.legend(list(seen.values()), list(seen.keys()), loc="lower center", ncol=min(4, len(seen)), fontsize=7,
                frameon=False)
     _adjust(fig, l=0.65, r=0.1, b=0.45 + legend_h, t=0.3, wspace=0.45 if supply else 0.3, hspace=0.75)
+    return fig
+
+
+# ---------------------------------------------------------------------------
+# linearization check (sinestream on the nonlinear plant)
+# ---------------------------------------------------------------------------
+#: Display unit and factor (SI -> display) of a controlled signal in the frequency-check figure.
+_FRF_UNITS = {"x_p": ("mm", 1e3), "v_p": ("mm/s", 1e3), "F_L": ("kN", 1e-3), "p_L": ("bar", 1e-5)}
+_FRF_MOTOR_UNITS = {"x_p": ("rad", 1.0), "v_p": ("rpm", 30.0 / np.pi)}
+
+
+def frequency_check_points(result) -> list:
+    """The detail points that carry a frequency check, in report order."""
+    return [d for d in result.details if getattr(d, "frequency_check", None) is not None]
+
+
+def fig_frequency_check(result):
+    """Linear plant (lines) against the sinestream estimate on the nonlinear plant (markers), per detail point.
+
+    Left: the plant's Bode from the valve command to the controlled signal, in engineering units per %
+    of valve command. Right: the deviation estimate / ZOH-sampled linear plant (what the check
+    judges), with the flag limits as a band.
+    """
+    from ..analysis.frequency_check import FLAG_DB, FLAG_DEG
+    pts = frequency_check_points(result)
+    fig, ((am, adm), (ap, adp)) = _figure(None, 2, 2, 4.4, sharex="col")
+    sig = pts[0].frequency_check.signal
+    units = {**_FRF_UNITS, **(_FRF_MOTOR_UNITS if getattr(result, "is_motor", False) else {})}
+    unit, factor = units.get(sig, ("SI", 1.0))
+    scale = factor / 100.0                       # per % of valve command
+    for k, d in enumerate(pts):
+        fc = d.frequency_check
+        col = plt.cm.viridis(k / max(len(pts) - 1, 1)) if len(pts) > 6 else COLORS[k % 6]
+        am.semilogx(fc.curve_hz, 20 * np.log10(np.abs(fc.curve) * scale), color=col, lw=1)
+        ap.semilogx(fc.curve_hz, np.degrees(np.unwrap(np.angle(fc.curve))), color=col, lw=1)
+        ph_lin = np.degrees(np.unwrap(np.angle(fc.curve)))
+        ph_est = np.degrees(np.angle(fc.estimate))
+        # put each estimate on the branch of the drawn linear phase at its frequency
+        ref = np.interp(fc.frequencies_hz, fc.curve_hz, ph_lin)
+        ph_est = ph_est + 360.0 * np.round((ref - ph_est) / 360.0)
+        am.plot(fc.frequencies_hz, 20 * np.log10(np.abs(fc.estimate) * scale), "o", color=col, ms=4, mfc="none")
+        ap.plot(fc.frequencies_hz, ph_est, "o", color=col, ms=4, mfc="none")
+        dev = fc.estimate / fc.linear
+        adm.semilogx(fc.frequencies_hz, 20 * np.log10(np.abs(dev)), "o-", color=col, ms=3, label=d.label)
+        adp.semilogx(fc.frequencies_hz, np.degrees(np.angle(dev)), "o-", color=col, ms=3)
+        for ax in (am, ap, adm, adp):
+            ax.axvline(fc.f_limit_hz, color=col, lw=0.8, ls=":")
+    for ax, lim, unit_d in ((adm, FLAG_DB, "dB"), (adp, FLAG_DEG, "deg")):
+        ax.axhspan(-lim, lim, color="#5cb85c", alpha=0.15, lw=0)
+        ax.axhline(0.0, color="k", lw=0.6)
+        lo, hi = ax.get_ylim()
+        ax.set_ylim(min(lo, -2 * lim), max(hi, 2 * lim))
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+    f_lo = min(float(d.frequency_check.curve_hz[0]) for d in pts)
+    f_hi = max(float(d.frequency_check.curve_hz[-1]) for d in pts)
+    ticks = [v for v in (0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100, 200, 500, 1000) if f_lo <= v <= f_hi]
+    for ax in (am, ap, adm, adp):
+        ax.set_xlim(f_lo, f_hi)
+        ax.set_xticks(ticks)
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.xaxis.set_minor_formatter(NullFormatter())
+    am.set_ylabel(f"|G| [dB re 1 {unit} / %]")
+    ap.set_ylabel("phase [deg]")
+    ap.set_xlabel("frequency [Hz]")
+    adm.set_ylabel("nonlinear / linear [dB]")
+    adp.set_ylabel("nonlinear - linear [deg]")
+    adp.set_xlabel("frequency [Hz]")
+    am.set_title(f"Plant: valve command to {sig}")
+    adm.set_title(f"Deviation (band: +-{FLAG_DB:g} dB, +-{FLAG_DEG:g} deg)")
+    h, lab = adm.get_legend_handles_labels()
+    longest = max(len(t) for t in lab)
+    ncol = min(len(lab), 3 if longest <= 36 else 2 if longest <= 56 else 1)
+    rows = int(np.ceil(len(lab) / ncol))
+    fig.set_size_inches(WIDTH, 4.2 + 0.17 * rows)
+    fig.legend(h, lab, loc="lower center", ncol=ncol, frameon=False, fontsize=7)
+    _adjust(fig, l=0.7, r=0.1, b=0.55 + 0.17 * rows, t=0.3, wspace=0.35, hspace=0.12)
     return fig

@@ -135,14 +135,14 @@ def build_context(result, figures) -> dict[str, Any]:
     for fref in secs.get("detail", []):
         by_point.setdefault(fref.point, []).append(fref)
     nx, nl = result.shape
-    load_unit = ("bar", 1e-5) if result.load_axis == "p_L" else ("kN", 1e-3)
-    details = []
     motor = bool(getattr(result, "is_motor", False))
+    load_unit, load_name, pos = loop_units(result)
+    details = []
     judged = {(v.point, v.controller, v.label): [f["text"] for f in v.failures] for v in result.verification_runs}
     for d in result.details:
         p = result.points[d.index]
         details.append({"index": d.index, "label": d.label, "figures": by_point.get(d.index, []),
-                        "designs": p.designs, "point": p,
+                        "designs": p.designs, "point": p, "load_text": load_text(p, motor),
                         "traces": [{"controller": t.controller, "label": t.label,
                                     "failures": [x.split(": ", 1)[-1] for x in
                                                  judged.get((d.index, t.controller, t.label), [])],
@@ -162,14 +162,104 @@ def build_context(result, figures) -> dict[str, Any]:
         "details": details,
         "param_groups": groups,
         "param_columns": split_columns(list(groups.items())),
-        "grid_text": f"{nx} positions x {nl} {'load pressures' if result.load_axis == 'p_L' else 'load forces'}",
+        "grid_text": (f"{nx} {pos['plural'] if nx > 1 else pos['singular']} x {nl} "
+                      f"{'load pressure' if result.load_axis == 'p_L' else 'load ' + load_name.split(' ')[1]}"
+                      f"{'s' if nl > 1 else ''}"),
         "positions_mm": [v * 1e3 for v in result.grid["positions"]],
+        "pos": pos,
+        "positions_disp": [v * pos["factor"] for v in result.grid["positions"]],
         "loads_disp": [v * load_unit[1] for v in result.grid["loads"]],
         "load_unit": load_unit[0],
-        "load_name": "load pressure p_L" if result.load_axis == "p_L" else "load force F_ext",
+        "load_factor": load_unit[1],
+        "load_name": load_name,
+        "freq_checks": frequency_check_rows(result),
+        "control_laws": control_laws(result),
+        "knob_rows": knob_rows(result),
         "img": _img_data,
-        "point_text": lambda p: _point_text(p, result.load_axis),
+        "point_text": lambda p: _point_text(p, result.load_axis, motor),
     }
+
+
+def frequency_check_rows(result) -> list[dict[str, Any]]:
+    """Rows of the report's linearization-check table, one per detail point with a check."""
+    from ..analysis.frequency_check import FLAG_DB, FLAG_DEG
+    from ..results import CONTROLLER_LABELS
+    rows = []
+    for d in result.details:
+        fc = getattr(d, "frequency_check", None)
+        if fc is None:
+            continue
+        rows.append({"label": d.label, "flagged": fc.flagged, "f_limit": fc.f_limit_hz, "signal": fc.signal,
+                     "db": f"{fc.max_db:+.2f} dB at {fc.f_db_hz:.3g} Hz",
+                     "deg": f"{fc.max_deg:+.1f} deg at {fc.f_deg_hz:.3g} Hz",
+                     "amplitude_pct": 100 * fc.amplitude, "n": len(fc.frequencies_hz),
+                     "controller": CONTROLLER_LABELS.get(fc.controller, fc.controller),
+                     "flag_db": f"{FLAG_DB:g}", "flag_deg": f"{FLAG_DEG:g}"})
+    return rows
+
+
+#: What each tuning knob of a design means (servo_design.design.schedule.TUNING_KNOBS).
+KNOB_MEANINGS = {"b": "set-point weight of the proportional term",
+                 "c": "set-point weight of the derivative term",
+                 "integral_cap": "the tuner's limit on w_c / w_i (integral corner below the crossover)",
+                 "w_hp": "corner of the pressure feedback's high-pass s/(s + w_hp)",
+                 "Q_integral_scale": "LQI weight on the integral of the error, relative to the default",
+                 "R_scale": "LQ weight on the valve command, relative to the default",
+                 "bandwidth_scale": "pole-placement bandwidth, relative to the default",
+                 "hydraulic_damping": "damping ratio placed on the hydraulic poles"}
+
+
+def knob_rows(result) -> list[dict[str, Any]]:
+    """Per controller and tuning knob: unit, meaning and the range over the grid (not gains of the law)."""
+    import numpy as np
+
+    from ..results import gain_unit, is_tuning_knob
+    from .plots import loop_signal
+    sig, motor = loop_signal(result), bool(getattr(result, "is_motor", False))
+    rows = []
+    for c in result.controllers:
+        for name, tab in (result.schedules.get(c) or {}).items():
+            if not is_tuning_knob(name):
+                continue
+            v = np.asarray(tab, float)
+            v = v[np.isfinite(v)]
+            lo, hi = (float(v.min()), float(v.max())) if v.size else (math.nan, math.nan)
+            rng = "n/a" if not v.size else (f"{lo:.4g}" if lo == hi else f"{lo:.4g} … {hi:.4g}")
+            rows.append({"controller": c, "name": name, "unit": gain_unit(name, sig, motor), "range": rng,
+                         "meaning": KNOB_MEANINGS.get(name, "")})
+    return rows
+
+
+def control_laws(result) -> list[dict[str, str]]:
+    """The control law of each controller as an equation, with its gains' units and sign conventions."""
+    from ..results import CONTROLLER_LABELS, gain_unit, is_tuning_knob
+    from .plots import loop_signal
+    sig, motor = loop_signal(result), bool(getattr(result, "is_motor", False))
+    out = []
+    for c in result.controllers:
+        tab = result.schedules.get(c) or {}
+        names = [n for n in tab if not is_tuning_knob(n)]
+        units = ", ".join(f"{n} [{gain_unit(n, sig, motor)}]" for n in names)
+        if "Kp" in tab:
+            law = ("u_v = u_v0 + Kp (b r − y) + Ki ∫(r − y) dt + Kd s/(Tf s + 1) (c r − y)"
+                   + (" − K_pL s/(s + w_hp) p_L" if "K_pL" in tab else ""))
+            note = (f"y = {sig}, e = r − y; the pressure feedback subtracts (K_pL > 0 damps the hydraulic mode), "
+                    "p_L = p_A − α p_B" if "K_pL" in tab else f"y = {sig}, e = r − y")
+        elif "K_i" in tab:
+            states = [n[2:] for n in names if n.startswith("K_") and n != "K_i"]
+            law = ("u_v = u_v0 + z − Σ K_s (ŝ − s_0),  ż = K_i (r − " + sig + ")")
+            note = (f"s over {', '.join(states)}; ŝ the measured state or its observer estimate, s_0 its trim; "
+                    "z in valve-command units")
+        elif "k_r" in tab:
+            states = [n[2:] for n in names if n.startswith("K_") and n != "k_r"]
+            law = "u_v = u_v0 − Σ K_s (ŝ − s_0) + k_r (r − r_0)"
+            note = f"s over {', '.join(states)}; ŝ the measured state or its observer estimate, s_0 its trim"
+        else:
+            continue
+        out.append({"label": CONTROLLER_LABELS.get(c, c), "law": law, "units": units,
+                    "note": note + "; deviations from each grid point's trim (u_v0 the trimmed valve command); "
+                                   "u_v > 0 connects P→A and B→T (the piston extends), |u_v| ≤ the command limit"})
+    return out
 
 
 def split_columns(groups: list[tuple[str, list]]) -> list[list[tuple[str, list]]]:
@@ -187,7 +277,36 @@ def split_columns(groups: list[tuple[str, list]]) -> list[list[tuple[str, list]]
     return [groups[:cut], groups[cut:]]
 
 
-def _point_text(p, load_axis: str) -> str:
+def loop_units(result) -> tuple[tuple[str, float], str, dict[str, Any]]:
+    """((load unit, SI factor), load name, position axis) in the actuator's own units.
+
+    A cylinder: position x_p [mm], external force [kN]; a motor: shaft angle [rad] and load
+    torque [N·m] (its "position" and "force" slots hold an angle and a torque).
+    """
+    motor = bool(getattr(result, "is_motor", False))
+    if result.load_axis == "p_L":
+        load_unit, load_name = ("bar", 1e-5), "load pressure p_L"
+    elif motor:
+        load_unit, load_name = ("N·m", 1.0), "load torque T_L"
+    else:
+        load_unit, load_name = ("kN", 1e-3), "load force F_ext"
+    if motor:
+        pos = {"name": "shaft angle θ", "unit": "rad", "factor": 1.0, "col": "θ [rad]", "singular": "shaft angle",
+               "plural": "shaft angles"}
+    else:
+        pos = {"name": "x_p", "unit": "mm", "factor": 1e3, "col": "x_p [mm]", "singular": "position",
+               "plural": "positions"}
+    return load_unit, load_name, pos
+
+
+def load_text(p, motor: bool = False) -> str:
+    """The external load of a point: a force [kN], or a motor's load torque [N·m]."""
+    return f"load torque T_L = {p.F_ext:.3g} N·m" if motor else f"F_ext = {p.F_ext / 1e3:.3g} kN"
+
+
+def _point_text(p, load_axis: str, motor: bool = False) -> str:
+    if motor:
+        return f"p_L = {p.p_L / 1e5:.1f} bar" if load_axis == "p_L" else f"load torque {p.F_ext:.3g} N·m"
     load = f"p_L = {p.p_L / 1e5:.1f} bar" if load_axis == "p_L" else f"F = {p.F_ext / 1e3:.2f} kN"
     return f"x_p = {p.x_p * 1e3:.1f} mm, {load}"
 
