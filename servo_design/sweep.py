@@ -647,7 +647,7 @@ def pin_given_files(data: dict, path: Path) -> None:
     Variants are parsed away from the config's folder, and a task's cache key is its raw
     config: with the file's hash in it, ``--resume`` recomputes the tasks when the file changes.
     """
-    from .config_given import file_path
+    from .config.given import file_path
     for e in (data.get("design") or {}).get("controllers") or []:
         if isinstance(e, dict) and e.get("type") == "state_space" and isinstance(e.get("file"), str):
             f = file_path(e["file"], str(path))

@@ -129,7 +129,7 @@ def test_config_reader_uses_only_the_safe_loader():
         for bad in ("yaml.load(", "yaml.full_load", "yaml.unsafe_load", "FullLoader", "UnsafeLoader",
                     "yaml.Loader"):
             assert bad not in t, f"{name}: {bad}"
-    assert "yaml.SafeLoader(" in texts["config.py"]
+    assert "yaml.SafeLoader(" in texts["reading.py"]
 
 
 # --- atomic writing ------------------------------------------------------------------------

@@ -23,7 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from .config import CONTROLLERS, ConfigError, _did_you_mean, _Problem, _raw, expected, parse_quantity
+from .base import ConfigError, _Problem
+from .declarations import CONTROLLERS
+from .quantities import _did_you_mean, _raw, expected, parse_quantity
 
 TYPES = ("pid", "state_space")
 PID_KEYS = ("name", "type", "gains", "pressure_feedback", "schedule")
@@ -136,7 +138,7 @@ def resolve_given(entries: list, design: dict, motor: bool, source: str) -> tupl
 
 
 def _signal_unit(design: dict, motor: bool) -> str:
-    from .linearization import signal_unit
+    from ..linearization import signal_unit
     sig = {"position": "x_p", "velocity": "v_p", "force": "F_L", "pressure": "p_L"}[design["loop"]]
     if design["loop"] == "force" and "F_L" not in design["measured"]:
         sig = "p_L"
@@ -174,7 +176,7 @@ def _gain(key: str, value: Any, path: str, design: dict, motor: bool) -> float:
 
 
 def _pid(e: dict, where: str, design: dict, motor: bool):
-    from .design.given import PID_GAINS, TABLE_AXES, GivenPID
+    from ..design.given import PID_GAINS, TABLE_AXES, GivenPID
     gains: dict[str, float] = {}
     for sec in ("gains", "pressure_feedback"):
         allowed = PID_GAINS if sec == "gains" else PRESSURE_KEYS
@@ -264,7 +266,7 @@ def _tables(sched, where, constant, design, motor, keys, axis_names):
 def _state_space(e: dict, where: str, design: dict, source: str):
     """A state_space entry: the arrays of a controllers.npz / linear_models.mat export (prefix
     ``controller``, default the only one) or plain ``A, B, C, D, dt, inputs``."""
-    from .design.given import GivenStateSpace
+    from ..design.given import GivenStateSpace
     path = f"{where}.file"
     f = file_path(e["file"], source)
     raw = read_file(f, path)
