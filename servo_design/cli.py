@@ -295,18 +295,20 @@ def _locked(out_dir: Path, option: str, what: str, work):
         return _failure_code(e, what), None
 
 
-def _folder_job(args, cfg, what: str, protect: list, work):
-    """``work(out_dir, option)`` into ``--out`` (default ``reports/<name>-<what>``), checked, then under its lock.
+def _folder_job(args, cfg, what: str, protect: list, work, folder: str | None = None, result_warnings: bool = True):
+    """``work(out_dir, option)`` into ``--out`` (default ``reports/<folder>``, ``folder`` by default
+    ``<name>-<what>``), checked, then under its lock.
 
-    Returns (exit code or None, the result, out_dir); the result's warnings are printed to stderr.
+    Returns (exit code or None, the result, out_dir); with ``result_warnings`` the result's warnings are
+    printed to stderr.
     """
-    out_dir = Path(args.out) if args.out else Path("reports") / f"{cfg.name}-{what}"
+    out_dir = Path(args.out) if args.out else Path("reports") / (folder or f"{cfg.name}-{what}")
     option = "--out" if args.out else "output folder (default)"
     from .outputs import check_target
     check_target(out_dir, option=option, protect=protect)
-    # the folder was checked above; atomic_folder checks it again before the swap
+    # the folder was checked above; the writer checks it again under the lock, before the swap
     code, result = _locked(out_dir, option, what, lambda: work(out_dir, option))
-    if code is None:
+    if code is None and result_warnings:
         for w in result.warnings:
             print(f"warning: {w}", file=sys.stderr)
     return code, result, out_dir
@@ -315,21 +317,19 @@ def _folder_job(args, cfg, what: str, protect: list, work):
 def cmd_run(args) -> int:
     cfg = _load(args.config)
     formats = _formats(args.formats, cfg.report_formats)
-    out_dir = Path(args.out) if args.out else Path("reports") / cfg.name
-    option = "--out" if args.out else "output folder (default)"
-    check_out_dir(out_dir, args.config, option)
     try:
         from .workflow import run
     except ImportError as e:
         _err(f"the run workflow is not available ({e})")
         return EXIT_FAILURE
 
-    def work():          # the folder was checked above; workflow.run checks it again under the lock
-        if not args.quiet:
+    def work(out_dir, option):
+        if not args.quiet:         # the config's warnings before the run (its progress follows)
             for w in cfg.warnings:
                 print(f"warning: {w}", file=sys.stderr)
         return run(cfg, out_dir=out_dir, formats=formats, progress=not args.quiet)
-    code, result = _locked(out_dir, option, "run", work)
+    code, result, out_dir = _folder_job(args, cfg, "run", [args.config], work, folder=cfg.name,
+                                        result_warnings=False)
     if code is not None:
         return code
     met = bool(getattr(result, "all_specs_met", True))

@@ -8,7 +8,6 @@ code under test).
 """
 from __future__ import annotations
 
-import copy
 import os
 import subprocess
 import sys
@@ -19,25 +18,16 @@ import yaml
 
 from servo_design.cli import main
 from servo_design.config import ConfigError, load_config
+from test_hardening_base import DELETE
+from test_hardening_base import mutated as _mutated
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "servo_design" / "examples" / "industrial-63-36.yaml"
 BASE = yaml.safe_load(EXAMPLE.read_text())
-DELETE = object()
 
 
 def mutated(changes: dict) -> dict:
     """The example with ``{"a.b.c": value}`` set (or deleted with DELETE)."""
-    d = copy.deepcopy(BASE)
-    for path, value in changes.items():
-        keys = path.split(".")
-        t = d
-        for k in keys[:-1]:
-            t = t.setdefault(k, {})
-        if value is DELETE:
-            del t[keys[-1]]
-        else:
-            t[keys[-1]] = value
-    return d
+    return _mutated(changes, BASE)
 
 
 # (id, changes, expected path, expected message)

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .page import page
+
 #: Display unit and factor from SI per signal.
 DISPLAY = {"x_p": ("mm", 1e3), "v_p": ("mm/s", 1e3), "p_A": ("bar", 1e-5), "p_B": ("bar", 1e-5),
            "p_S": ("bar", 1e-5), "p_L": ("bar", 1e-5)}
@@ -111,47 +113,6 @@ def write_figures(run, folder: Path) -> list[tuple[str, str]]:
     return out
 
 
-_PAGE = """<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8">
-<title>servo-design identify: {{ name }}</title>
-<style>
-body { font-family: system-ui, sans-serif; max-width: 60em; margin: 2em auto; padding: 0 1em; color: #222; }
-@page { size: A4; margin: 1.5cm; }
-table { border-collapse: collapse; margin: 1em 0; font-size: 0.85em; max-width: 100%; }
-td { overflow-wrap: anywhere; }
-th, td { text-align: left; padding: 0.25em 0.7em; border-bottom: 1px solid #ddd; vertical-align: top; }
-th { font-weight: 600; white-space: nowrap; } td.num { text-align: right; font-variant-numeric: tabular-nums; }
-figure { margin: 1.5em 0; page-break-inside: avoid; } img { max-width: 100%; }
-td.key code { white-space: nowrap; font-size: 0.95em; }
-@media print { body { max-width: none; margin: 0; padding: 0; font-size: 10pt; }
-  figure { margin: 0.6em 0; } figure img { max-height: 11.5cm; width: auto; } }
-figcaption { color: #555; font-size: 0.9em; } code { background: #f4f4f4; padding: 0 0.2em; } .warn { color: #a30; }
-</style></head><body>
-<h1>Identification: {{ name }}</h1>
-<table>{% for k, v in rows %}<tr><th>{{ k }}</th><td>{{ v }}</td></tr>{% endfor %}</table>
-{% if warnings %}<h2>Warnings</h2><ul>{% for w in warnings %}<li class="warn">{{ w }}</li>{% endfor %}</ul>{% endif %}
-{% if params %}<h2>Parameters</h2>
-<table><tr><th>key</th><th>initial</th><th>estimate</th><th>95 % ({{ method }})</th><th>95 % (Jacobian)</th>
-<th>bounds</th></tr>
-{% for p in params %}<tr><td class="key"><code>{{ p[0] }}</code></td>{% for c in p[1:] %}<td class="num">{{ c }}</td>{% endfor %}</tr>
-{% endfor %}</table>
-<p>{{ interval_text }}</p>
-{% if corr %}<h3>Correlation</h3><table><tr><th></th>{% for k in keys %}<th>{{ k }}</th>{% endfor %}</tr>
-{% for k, row in corr %}<tr><th>{{ k }}</th>{% for c in row %}<td class="num">{{ c }}</td>{% endfor %}</tr>{% endfor %}
-</table>{% endif %}{% endif %}
-{% for title, table in fits %}<h2>{{ title }}</h2>
-<table><tr><th>file</th>{% for s in table[0] %}<th>{{ s }}</th>{% endfor %}</tr>
-{% for row in table[1] %}<tr>{% for c in row %}<td{% if not loop.first %} class="num"{% endif %}>{{ c }}</td>{% endfor %}</tr>
-{% endfor %}</table>{% endfor %}
-{% if fits %}<p>fit % = 100 (1 - ||y - y_sim|| / ||y - mean(y)||), as MATLAB's <code>compare</code>; in brackets the
-RMS error.</p>{% endif %}
-{% if frf %}<h2>Frequency response</h2><p>{{ frf }}</p>{% endif %}
-{% for file, caption in figures %}<figure><img src="{{ file }}" alt="{{ caption }}">
-<figcaption>{{ caption }}</figcaption></figure>
-{% endfor %}
-</body></html>
-"""
-
 _INTERVALS = {
     "profile": "The recommended interval is the profile likelihood: each parameter is moved away from its estimate and "
                "the others are refitted until the weighted sum of squares grows by 3.84 s² (the 95 % quantile of "
@@ -185,8 +146,6 @@ def _table(stats: list[dict]) -> tuple[list[str], list[list[str]]]:
 
 def render_page(run, figures: list[tuple[str, str]]) -> str:
     """report.html (Jinja2, autoescaped)."""
-    import jinja2
-
     from .. import __version__
     inp = run.inputs
     rows = [("config", inp.config_path), ("data", ", ".join(e.file for e in inp.experiments)),
@@ -226,11 +185,10 @@ def render_page(run, figures: list[tuple[str, str]]) -> str:
                f"it holds for the test's amplitude, u_v {f.amplitude:.3g} RMS ({f.peak:.3g} peak) about its mean. "
                f"Model: the plant {'with the estimates' if run.estimates else 'of the config'} linearized at the "
                "test's first samples. The data are in frf.csv.")
-    env = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined)
-    return env.from_string(_PAGE).render(
-        name=inp.cfg.name, rows=rows, warnings=run.warnings, params=params, method=run.ci95_method,
-        interval_text=_INTERVALS[run.ci95_method] + " " + _JACOBIAN, keys=keys, corr=corr, fits=fits, frf=frf,
-        figures=figures)
+    return page("identification.html.j2", command="identify", heading="Identification", name=inp.cfg.name,
+                rows=rows, warnings=run.warnings, params=params, method=run.ci95_method,
+                interval_text=_INTERVALS[run.ci95_method] + " " + _JACOBIAN, keys=keys, corr=corr, fits=fits,
+                frf=frf, figures=figures)
 
 
 def write_pdf(html: str, folder: Path) -> Path:

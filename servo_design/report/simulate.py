@@ -7,6 +7,7 @@ import numpy as np
 
 from ..simulation import DISPLAY, FIGURES, SimulationRun, error_text, trajectory_columns
 from ..results import CONTROLLER_LABELS
+from .page import page
 
 
 def _display(run: SimulationRun, signal: str) -> tuple[str, float]:
@@ -86,34 +87,8 @@ def write_figures(run: SimulationRun, folder: Path) -> list[tuple[str, str]]:
     return out
 
 
-_PAGE = """<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8">
-<title>servo-design simulate: {{ name }}</title>
-<style>
-body { font-family: system-ui, sans-serif; max-width: 56em; margin: 2em auto; padding: 0 1em; color: #222; }
-table { border-collapse: collapse; margin: 1em 0; }
-th, td { text-align: left; padding: 0.25em 0.8em; border-bottom: 1px solid #ddd; vertical-align: top; }
-th { font-weight: 600; white-space: nowrap; }
-figure { margin: 1.5em 0; } img { max-width: 100%; } figcaption { color: #555; font-size: 0.9em; }
-code { background: #f4f4f4; padding: 0 0.2em; } .warn { color: #a30; }
-</style></head><body>
-<h1>Simulation: {{ name }}</h1>
-<table>
-{% for k, v in rows %}<tr><th>{{ k }}</th><td>{{ v }}</td></tr>
-{% endfor %}</table>
-{% if warnings %}<h2>Warnings</h2><ul>{% for w in warnings %}<li class="warn">{{ w }}</li>{% endfor %}</ul>{% endif %}
-{% for file, caption in figures %}<figure><img src="{{ file }}" alt="{{ caption }}">
-<figcaption>{{ caption }}</figcaption></figure>
-{% endfor %}
-<p>Data: <a href="trajectory.csv">trajectory.csv</a> (SI, gauge pressures; columns
-{% for c in columns %}<code>{{ c }}</code>{{ ", " if not loop.last }}{% endfor %}).</p>
-</body></html>
-"""
-
-
 def render_page(run: SimulationRun, figures: list[tuple[str, str]]) -> str:
     """report.html: what was run, the following error, warnings, the figures (Jinja2, autoescaped)."""
-    import jinja2
     from .. import __version__
     r = run.result
     info = r.info
@@ -134,7 +109,6 @@ def render_page(run: SimulationRun, figures: list[tuple[str, str]]) -> str:
     rows += [("solver", f"{info['method']}, {info['n_steps']} steps ({info['n_rejected']} rejected), "
                         f"{info['wall_time_s']:.2f} s" + (", FAILED" if info["solver_failed"] else "")),
              ("servo-design", __version__)]
-    env = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined)
     cols = [f"{n} [{u}]" for n, u, _ in trajectory_columns(run)]
-    return env.from_string(_PAGE).render(name=run.name, rows=rows, warnings=run.warnings, figures=figures,
-                                         columns=cols)
+    return page("simulate.html.j2", command="simulate", heading="Simulation", name=run.name, rows=rows,
+                warnings=run.warnings, figures=figures, columns=cols)
