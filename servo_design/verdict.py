@@ -12,7 +12,8 @@ Definitions used on the nonlinear traces (:func:`trace_checks`):
   constant; a ramp, sine or chirp still moving there gets only the divergence check of
   non-finite values.
 - The *significance* of an oscillation or drift is the settling band (2 % of the step) of a
-  step, 10 % of the peak deviation of a load step (the recovery band), at least the sensor's
+  step, the recovery band of a load step (``design.specs.load_step_recovery_band`` of its peak
+  deviation, default 10 %), at least the sensor's
   noise (3 standard deviations) plus its resolution.
 - *Limit cycle*: over the two halves of the tail, the error's half peak-to-peak amplitude in
   the second half exceeds the significance, is at least :data:`LIMIT_CYCLE_RATIO` of the first
@@ -30,6 +31,7 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
+from .design.specs import LOAD_RECOVERY_BAND
 from .results import num_or_none as _num
 
 #: Failure categories, in the order the report lists them.
@@ -39,8 +41,6 @@ CATEGORIES = ("linear", "sampled", "nonlinear", "robustness", "schedule")
 LIMIT_CYCLE_RATIO = 0.9
 #: Envelope growth over the tail's halves at or above which the trace diverges.
 DIVERGENCE_GROWTH = 1.5
-#: Recovery band of a load step, as a fraction of its peak deviation.
-LOAD_RECOVERY_FRACTION = 0.1
 #: Settling band of a step (fraction of the step size; as servo_design.sim.result.step_metrics).
 SETTLING_BAND = 0.02
 #: Scenario types whose reference steps (judged for overshoot, settling and steady error).
@@ -121,7 +121,7 @@ def required_horizon(specs, linear_settling: float | None, duration: float | Non
 # Trace checks: limit cycle, divergence, load-step deviation and recovery
 # =============================================================================
 def trace_checks(t, y, r, force=None, step_size: float | None = None, load_step: bool = False,
-                 floor: float = 0.0) -> dict[str, Any]:
+                 floor: float = 0.0, recovery_band: float = LOAD_RECOVERY_BAND) -> dict[str, Any]:
     """Oscillation, divergence and load-step figures of one nonlinear trace (module docstring).
 
     Parameters
@@ -136,6 +136,9 @@ def trace_checks(t, y, r, force=None, step_size: float | None = None, load_step:
         A load step: adds ``load_peak_deviation`` and ``load_recovery_time_s``.
     floor : float
         Smallest significant amplitude [SI] (sensor noise and resolution).
+    recovery_band : float
+        Recovery band of a load step, as a fraction of its peak deviation
+        (``DesignSpecs.load_step_recovery_band``).
 
     Returns
     -------
@@ -166,8 +169,8 @@ def trace_checks(t, y, r, force=None, step_size: float | None = None, load_step:
         dev = np.abs(y[k_ev:] - y0)
         peak = float(np.max(dev)) if dev.size else 0.0
         out["load_peak_deviation"] = peak
-        out["load_recovery_time_s"] = _recovery(t[k_ev:], dev, LOAD_RECOVERY_FRACTION * peak)
-        sig = max(sig, LOAD_RECOVERY_FRACTION * peak)
+        out["load_recovery_time_s"] = _recovery(t[k_ev:], dev, recovery_band * peak)
+        sig = max(sig, recovery_band * peak)
     if step_size:
         sig = max(sig, SETTLING_BAND * abs(step_size))
     k0 = k_ev + (2 * (n - k_ev)) // 3
@@ -295,14 +298,15 @@ def _load_failures(m, specs, horizon, pre, cat, unit) -> list[Failure]:
         out.append(Failure(cat, pre + f"peak deviation {shown(peak * k, '>', specs.load_step_deviation * k, u)}",
                            peak / specs.load_step_deviation))
     limit = specs.load_step_recovery if specs.load_step_recovery is not None else specs.settling_time
+    band = f"band {100 * specs.load_step_recovery_band:g} % of the peak deviation"
     if limit is not None and "load_recovery_time_s" in m:
         rec = _num(m.get("load_recovery_time_s"))
         if rec is None:
             within = f" within {horizon:.3g} s" if horizon else ""
-            out.append(Failure(cat, pre + f"did not recover{within} (spec {limit:.3g} s, band 10 % of the peak "
-                                          "deviation)", (horizon / limit) if horizon else SEVERE))
+            out.append(Failure(cat, pre + f"did not recover{within} (spec {limit:.3g} s, {band})",
+                               (horizon / limit) if horizon else SEVERE))
         elif not (rec <= limit):
-            out.append(Failure(cat, pre + f"recovery time {shown(rec, '>', limit, 's')}", rec / limit))
+            out.append(Failure(cat, pre + f"recovery time {shown(rec, '>', limit, 's')} ({band})", rec / limit))
     return out
 
 

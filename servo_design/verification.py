@@ -12,6 +12,7 @@ from .analysis.loops import design_at, quiet_loop, step_horizon
 from .config import DEFAULT_SCENARIO_S, MAX_SIM_SAMPLES, MAX_STEP_HORIZON_S
 from .results import (CONTROLLER_LABELS, LoopData, MidpointRun, PointEntry, ScenarioTrace, VerificationRun,
                       num_or_none, unique)
+from .design.specs import LOAD_RECOVERY_BAND
 from .verdict import Failure, neighbours, required_horizon, run_failures, trace_checks
 from .sim.scenarios import REFERENCE_STEPS, jsonable, scenario_kwargs, scenario_for, scenario_label
 
@@ -48,7 +49,8 @@ def verify_all(plant, lin, points, details, controllers, designs, scheduled, sce
                 h = run_horizon(specs_obj, lin_ts, sc)
                 try:
                     tr = simulate_point(plant, ctrl, with_horizon(sc, h, specs_obj.sample_time), p, loop, c,
-                                        sensor=sensor, signal=specs_obj.controlled, horizon=h)
+                                        sensor=sensor, signal=specs_obj.controlled, horizon=h,
+                                        recovery_band=specs_obj.load_step_recovery_band)
                     fails = judge(tr.metrics, sc, tr.label, specs_obj, h, "nonlinear", plant)
                     runs.append(VerificationRun(p.index, c, tr.scenario, tr.label, tr.metrics, tr.signal,
                                                 failures=[f.as_dict() for f in fails]))
@@ -160,7 +162,8 @@ def verify_midpoints(plant, fine, grid_shape, controllers, scheduled, scenarios,
                 label = scenario_label(sc, plant.is_motor)
                 try:
                     tr = simulate_point(plant, ctrl, with_horizon(sc, h, specs_obj.sample_time), q, None, c,
-                                        sensor=sensor, signal=specs_obj.controlled, horizon=h)
+                                        sensor=sensor, signal=specs_obj.controlled, horizon=h,
+                                        recovery_band=specs_obj.load_step_recovery_band)
                     fails = judge(tr.metrics, sc, label, specs_obj, h, f"schedule: nonlinear at {where},", plant)
                     metrics = tr.metrics
                 except Exception as exc:
@@ -210,18 +213,21 @@ def trace_warnings(verification: list[VerificationRun]) -> list[str]:
 
 
 def simulate_point(plant, controller, scenario: dict, p: PointEntry, loop: LoopData | None, method,
-                   sensor=None, signal: str = "x_p", horizon: float | None = None) -> ScenarioTrace:
+                   sensor=None, signal: str = "x_p", horizon: float | None = None,
+                   recovery_band: float = LOAD_RECOVERY_BAND) -> ScenarioTrace:
     """One nonlinear run of a config scenario at point ``p``, ``horizon`` [s] after its event
-    (default: the linear prediction's length, else 0.3 s), with :func:`servo_design.verdict.trace_checks`."""
+    (default: the linear prediction's length, else 0.3 s), with :func:`servo_design.verdict.trace_checks`
+    (``recovery_band``: of a load step, a fraction of its peak deviation)."""
     from .sim.closed_loop import simulate
     h = horizon if horizon is not None else (float(loop.step_t[-1]) if loop is not None else 0.3)
     sc = scenario_for(scenario, p, plant, h, signal)
     sens, seed = sensor if sensor is not None else (None, 0)
     r = simulate(plant, controller, sc, sensor=sens, seed=seed)
-    return trace_from(r, scenario, p, loop, method, floor=sensor_floor(sens, signal))
+    return trace_from(r, scenario, p, loop, method, floor=sensor_floor(sens, signal), recovery_band=recovery_band)
 
 
-def trace_from(r, scenario, p, loop, method, floor: float = 0.0) -> ScenarioTrace:
+def trace_from(r, scenario, p, loop, method, floor: float = 0.0,
+               recovery_band: float = LOAD_RECOVERY_BAND) -> ScenarioTrace:
     t = np.asarray(r.t)
     x = np.asarray(r.x)
     lin = None
@@ -240,7 +246,7 @@ def trace_from(r, scenario, p, loop, method, floor: float = 0.0) -> ScenarioTrac
     m = {k: jsonable(v) for k, v in r.metrics().items()}
     size = (step[2] - step[1]) if step is not None else None
     m.update(trace_checks(t, y, np.asarray(r.r), getattr(r, "F_ext", None), step_size=size,
-                          load_step=scenario.get("type") == "load_step", floor=floor))
+                          load_step=scenario.get("type") == "load_step", floor=floor, recovery_band=recovery_band))
     if step is not None or scenario.get("type") == "load_step":
         t_ev = float(step[0]) if step is not None else float(info.get("scenario", {}).get("t_step", 0.0))
         m["horizon_s"] = float(t[-1] - t_ev)

@@ -137,6 +137,22 @@ def test_design_specs_keywords():
             s.sample_time) == ("position", ("x_p", "p_A", "p_B"), 60.0, 6.0, 3.0, 0.05, 0.3, 1e-3)
 
 
+def test_load_step_recovery_band_spec():
+    # design.specs.load_step_recovery_band: a fraction of the peak deviation, default 10 %, open at 0 and 100 %
+    from servo_design.design.specs import LOAD_RECOVERY_BAND, DesignSpecs
+    assert load_config(INDUSTRIAL).design_specs().load_step_recovery_band == 0.1 == LOAD_RECOVERY_BAND
+    assert DesignSpecs().load_step_recovery_band == 0.1
+    d = copy.deepcopy(BASE)
+    d["design"]["specs"]["load_step_recovery_band"] = "20 %"
+    cfg = parse_config(d)
+    assert cfg.design_specs().load_step_recovery_band == 0.2
+    assert cfg.resolved_parameters()["design"]["specs"]["load_step_recovery_band"] == 0.2
+    for bad, text in (("0 %", "must be > 0 %"), ("100 %", "must be < 100 %"), ("2 mm", "has unit mm")):
+        d["design"]["specs"]["load_step_recovery_band"] = bad
+        with pytest.raises(ConfigError, match=f"design.specs.load_step_recovery_band: '?{bad}'? {text}"):
+            parse_config(d)
+
+
 def test_resolved_parameters_round_trip():
     """Feeding the resolved SI values back as a config resolves to the same values."""
     cfg = load_config(INDUSTRIAL)

@@ -3,7 +3,7 @@
 References are independent of the code under test: closed forms of first-order and
 oscillating responses (settling time tau ln 50 of an exponential, recovery time tau ln 10 of
 a decaying deviation, a sine's amplitude and frequency), written out in each test.
-All tests are cheap (< 0.1 s each): no simulation.
+All tests but the last are cheap (< 0.1 s each): no simulation; the last runs one small config.
 """
 from __future__ import annotations
 
@@ -137,13 +137,38 @@ def test_load_step_recovery_against_the_closed_form():
     texts = [x.text for x in vd.run_failures(m, {"type": "load_step", "force": 5e3}, "load step +5.0 kN", specs,
                                              0.9, unit=("mm", 1e3))]
     assert texts == ["nonlinear load step +5.0 kN: peak deviation 0.200 mm > 0.150 mm",
-                     "nonlinear load step +5.0 kN: recovery time 0.185 s > 0.150 s"]
+                     "nonlinear load step +5.0 kN: recovery time 0.185 s > 0.150 s (band 10 % of the peak "
+                     "deviation)"]
     # an offset that stays (no integral action): it does not recover, judged by name against settling_time
     y = np.where(t >= t0, P * (0.5 + 0.5 * np.exp(-(t - t0) / tau)), 0.0)
     m = _metrics(t, y, r, load=True, force=force)
     assert math.isnan(m["load_recovery_time_s"])
     texts = [x.text for x in vd.run_failures(m, {"type": "load_step", "force": 5e3}, "load step", SPECS, 0.9)]
     assert any("did not recover within 0.9 s (spec 0.3 s" in x for x in texts)
+
+
+def test_load_step_recovery_band_is_a_spec():
+    # the same decaying deviation P exp(-(t - t0)/tau): within a band b of P after tau ln(1/b)
+    t = np.arange(0.0, 1.0 + DT / 2, DT)
+    t0, P, tau = 0.1, 2e-4, 0.08
+    force = np.where(t >= t0, 5e3, 0.0)
+    y = np.where(t >= t0, P * np.exp(-(t - t0) / tau), 0.0)
+    r = np.zeros_like(t)
+    for band in (0.05, 0.1, 0.25):
+        m = vd.trace_checks(t, y, r, force, load_step=True, recovery_band=band)
+        assert m["load_recovery_time_s"] == pytest.approx(tau * math.log(1.0 / band), abs=2 * DT)
+    # 25 %: recovered after tau ln 4 = 0.111 s, inside a 0.15 s spec the 10 % band (0.184 s) fails
+    wide = DesignSpecs(measured=("x_p",), load_step_recovery=0.15, load_step_recovery_band=0.25)
+    m = vd.trace_checks(t, y, r, force, load_step=True, recovery_band=wide.load_step_recovery_band)
+    assert vd.run_failures(m, {"type": "load_step", "force": 5e3}, "load step", wide, 0.9) == []
+    narrow = DesignSpecs(measured=("x_p",), load_step_recovery=0.15)
+    assert narrow.load_step_recovery_band == 0.1
+    m = vd.trace_checks(t, y, r, force, load_step=True, recovery_band=narrow.load_step_recovery_band)
+    texts = [x.text for x in vd.run_failures(m, {"type": "load_step", "force": 5e3}, "load step", narrow, 0.9)]
+    assert texts == ["nonlinear load step: recovery time 0.185 s > 0.150 s (band 10 % of the peak deviation)"]
+    for bad in (0.0, 1.0, -0.1, True):
+        with pytest.raises(ValueError, match="load_step_recovery_band"):
+            DesignSpecs(measured=("x_p",), load_step_recovery_band=bad)
 
 
 def test_flags_fail_by_name():
@@ -214,3 +239,24 @@ def test_one_verdict_over_every_category():
     # assembling twice gives the same verdict (the texts are re-judged, not doubled)
     vd.assemble(points, ["pid"], runs, [], between, (2, 1), lambda ab: "x_p = 200.0 mm", extra=rob)
     assert len(points[1].designs["pid"].failures) == 2
+
+
+def test_the_run_judges_load_steps_with_the_configured_band(tmp_path):
+    # time budget ~10 s: one grid point, one PID, one 2 kN load step on the small hardening config.
+    # The recovery time in the run's metrics equals the one recomputed here from its own trace with
+    # the configured 25 % band (the last sample outside 25 % of the peak deviation after the step).
+    from servo_design import compute
+    from servo_design.config import parse_config
+    from test_hardening_base import mutated
+    cfg = parse_config(mutated({"design.specs.load_step_recovery_band": "25 %",
+                                "verification.scenarios": [{"type": "load_step", "force": "2 kN", "time": "0.05 s",
+                                                            "duration": "0.4 s"}]}))
+    assert cfg.design_specs().load_step_recovery_band == 0.25
+    run = compute(cfg)
+    (tr,) = [t for d in run.details for t in d.traces]
+    t, y = np.asarray(tr.t), np.asarray(tr.y if tr.y is not None else tr.x_p)
+    k = int(np.searchsorted(t, 0.05))          # first sample at or after the step
+    dev = np.abs(y[k:] - y[k - 1])
+    outside = np.flatnonzero(dev > 0.25 * dev.max())
+    assert 0 < outside[-1] < dev.size - 1      # it leaves the band and comes back before the end
+    assert tr.metrics["load_recovery_time_s"] == t[k + outside[-1] + 1] - t[k]

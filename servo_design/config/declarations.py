@@ -39,9 +39,12 @@ SPEC_PARAMS = {
     "load_step_deviation": ParamSpec("Largest peak deviation of the controlled signal after a nonlinear load step, "
                                      "a plain number in the SI unit of the loop's signal (m; m/s, rad/s for a "
                                      "motor's speed; N; Pa); none: no demand", "", None, 0.0, 1e12, low_open=True),
-    "load_step_recovery": ParamSpec("Longest time from a nonlinear load step until the deviation stays within 10 % "
-                                    "of its peak; none: the settling_time spec (no demand if that is none)", "s",
-                                    None, 0.0, 100.0, low_open=True, display="s"),
+    "load_step_recovery": ParamSpec("Longest time from a nonlinear load step until the deviation stays within the "
+                                    "recovery band (load_step_recovery_band); none: the settling_time spec (no "
+                                    "demand if that is none)", "s", None, 0.0, 100.0, low_open=True, display="s"),
+    "load_step_recovery_band": ParamSpec("Recovery band of a nonlinear load step, as a fraction of its peak "
+                                         "deviation (recovered once the deviation stays within it)", "", 0.1, 0.0,
+                                         1.0, low_open=True, high_open=True, display="%"),
     "valve_command_limit": ParamSpec("Largest valve command |u_v| the step may demand", "", 1.0, 0.0, 1.0,
                                      low_open=True, display="%"),
 }

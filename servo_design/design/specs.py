@@ -12,6 +12,8 @@ LOOPS = {"position": "x_p", "velocity": "v_p", "force": "F_L", "pressure": "p_L"
 #: Largest computation delay [samples] (a longer one is a slower sample time, not a delay).
 MAX_DELAY = 10
 MEASURABLE = ("x_p", "v_p", "p_A", "p_B", "p_L", "x_v", "v_v", "F_L")
+#: Default recovery band of a load step, as a fraction of its peak deviation (``design.specs.load_step_recovery_band``).
+LOAD_RECOVERY_BAND = 0.1
 
 
 @dataclass(frozen=True)
@@ -56,6 +58,9 @@ class DesignSpecs:
         the signal] (None: no demand).
     load_step_recovery : float or None
         Longest recovery time after a nonlinear load step [s] (None: ``settling_time``).
+    load_step_recovery_band : float
+        Recovery band of a load step, as a fraction of its peak deviation, in (0, 1): the run has
+        recovered once the deviation stays within it (servo_design.verdict.trace_checks).
     """
 
     loop: str = "position"
@@ -73,6 +78,7 @@ class DesignSpecs:
     steady_state_error: float = 0.02
     load_step_deviation: float | None = None
     load_step_recovery: float | None = None
+    load_step_recovery_band: float = LOAD_RECOVERY_BAND
 
     def __post_init__(self):
         if self.loop not in LOOPS:
@@ -92,6 +98,9 @@ class DesignSpecs:
         if not (isinstance(self.steady_state_error, (int, float)) and 0.0 <= self.steady_state_error <= 1.0):
             raise ValueError(f"DesignSpecs.steady_state_error = {self.steady_state_error!r}: expected a number in "
                              "[0, 1]")
+        band = self.load_step_recovery_band
+        if isinstance(band, bool) or not (isinstance(band, (int, float)) and 0.0 < band < 1.0):
+            raise ValueError(f"DesignSpecs.load_step_recovery_band = {band!r}: expected a fraction in (0, 1)")
         for name in ("bandwidth", "crossover", "settling_time", "sample_time", "load_step_deviation",
                      "load_step_recovery"):
             v = getattr(self, name)

@@ -169,7 +169,15 @@ def build_context(result, figures) -> dict[str, Any]:
         "load_name": "load pressure p_L" if result.load_axis == "p_L" else "load force F_ext",
         "img": _img_data,
         "point_text": lambda p: _point_text(p, result.load_axis),
+        "recovery_band_pct": _recovery_band_pct(result),
     }
+
+
+def _recovery_band_pct(result) -> float:
+    """The load-step recovery band of the run's specs [% of the peak deviation] (design.specs)."""
+    from ..design.specs import LOAD_RECOVERY_BAND
+    specs = ((getattr(result, "parameters", None) or {}).get("design") or {}).get("specs") or {}
+    return 100.0 * specs.get("load_step_recovery_band", LOAD_RECOVERY_BAND)
 
 
 def split_columns(groups: list[tuple[str, list]]) -> list[list[tuple[str, list]]]:
