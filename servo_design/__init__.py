@@ -7,7 +7,7 @@ The public API is the pipeline, one name per stage (docs/api.md)::
     op = trim(plant, 0.25, p_L=0.0)              # operating point
     lin = linearize(plant, op, outputs=("x_p", "p_A", "p_B"))   # LinearModel; lin.ss(scaled=True)
     grid = linearize_grid(plant, positions, load_pressures=...)  # LinearGrid; grid.ss(i, j, scaled=True)
-    gd = design_grid(grid, cfg.design_specs(), ["pid"])          # or design_pid / design_lqi per point
+    gd = design_grid(grid, cfg.design_specs(), ["pid"])          # one point alone, as the grid: design_point
     gd = given_grid(grid, cfg.design_specs(), GivenPID("site", {"Kp": 40.0}))   # or a controller of your own
     ctrl = schedule(gd, "pid")                   # DiscreteController (the sampled, scheduled law)
     sim = simulate(plant, ctrl, make_scenario("step", size=5e-3, x0=0.25))

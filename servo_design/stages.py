@@ -341,7 +341,7 @@ class _PointwiseDesign:
         from . import design as dz
         nx, nl = lin.shape
         if method in ("pid", "pi", "p") and hasattr(dz, "design_pid"):
-            fn = lambda m: dz.design_pid(m, specs, kind=method)  # noqa: E731
+            fn = lambda m: dz.pid.design_pid(m, specs, kind=method)  # noqa: E731   (the undeprecated one)
         else:
             raise ValueError(f"controller {method!r}: no design function available in servo_design.design")
         self.lin, self.specs, self.method = lin, specs, method

@@ -6,6 +6,7 @@ the repository root's configs, in a temporary working folder (budget ~30 s).
 from __future__ import annotations
 
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -80,3 +81,28 @@ def test_margin_on_the_state_scaled_model_is_right(i, j):
     # the same transfer function as the SI realization, evaluated directly
     g_si = grid.model(i, j).response([wgc])[0]
     assert abs(kp * g_si) == pytest.approx(1.0, rel=1e-6)
+
+
+def test_classic_single_model_designs_point_to_design_point():
+    # one design, whichever door: the run's design at a point is design_point (equal to the grid's
+    # design there: tests/test_design_smoothing.py); the classic single-model doors warn and say so
+    import control as ct
+
+    import servo_design as sd
+    from servo_design.design import pid, statefeedback
+    assert sd.design_pid.__wrapped__ is pid.design_pid and sd.design_lqi.__wrapped__ is statefeedback.design_lqi
+    assert sd.design_point.__module__ == "servo_design.design.schedule"
+    # a bare plant u_v -> x_p: an integrator behind a 50 Hz second-order valve (cheap to tune)
+    w = 2 * np.pi * 50.0
+    plant = ct.tf([0.5 * w ** 2], [1.0, 1.4 * w, w ** 2, 0.0])
+    with pytest.warns(DeprecationWarning, match=r"design_point\(grid, i, j, specs, 'pid'"):
+        d = sd.design_pid(ct.ss(plant), sd.DesignSpecs())
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        same = pid.design_pid(ct.ss(plant), sd.DesignSpecs())      # the implementation itself: no warning
+    assert d.gains == same.gains
+    with pytest.warns(DeprecationWarning, match=r"design_point\(grid, i, j, specs, 'lqi'"):
+        with pytest.raises(Exception):
+            sd.design_lqi(None)
+    assert sd.design_pid.__doc__.startswith("Deprecated: use design_point(")
+
