@@ -123,13 +123,21 @@ def test_moving_references_get_no_envelope_verdict():
     assert not m["quiet_tail"] and not m["limit_cycle"] and not m["diverged"]
 
 
-def test_load_step_recovery_against_the_closed_form():
-    # deviation P exp(-(t - t0)/tau) after a force step at t0: within 10 % of P after tau ln 10
+#: A load step at T0 whose deviation decays as P exp(-(t - T0)/TAU): within a band b of P after TAU ln(1/b).
+T0, P, TAU = 0.1, 2e-4, 0.08
+
+
+def _decaying_load_step():
     t = np.arange(0.0, 1.0 + DT / 2, DT)
-    t0, P, tau = 0.1, 2e-4, 0.08
-    force = np.where(t >= t0, 5e3, 0.0)
-    y = np.where(t >= t0, P * np.exp(-(t - t0) / tau), 0.0)
-    r = np.zeros_like(t)
+    force = np.where(t >= T0, 5e3, 0.0)
+    y = np.where(t >= T0, P * np.exp(-(t - T0) / TAU), 0.0)
+    return t, y, np.zeros_like(t), force
+
+
+def test_load_step_recovery_against_the_closed_form():
+    # within 10 % of P after tau ln 10
+    t, y, r, force = _decaying_load_step()
+    t0, tau = T0, TAU
     m = _metrics(t, y, r, load=True, force=force)
     assert m["load_peak_deviation"] == pytest.approx(P, rel=1e-9)
     assert m["load_recovery_time_s"] == pytest.approx(tau * math.log(10.0), abs=2 * DT)
@@ -148,15 +156,10 @@ def test_load_step_recovery_against_the_closed_form():
 
 
 def test_load_step_recovery_band_is_a_spec():
-    # the same decaying deviation P exp(-(t - t0)/tau): within a band b of P after tau ln(1/b)
-    t = np.arange(0.0, 1.0 + DT / 2, DT)
-    t0, P, tau = 0.1, 2e-4, 0.08
-    force = np.where(t >= t0, 5e3, 0.0)
-    y = np.where(t >= t0, P * np.exp(-(t - t0) / tau), 0.0)
-    r = np.zeros_like(t)
+    t, y, r, force = _decaying_load_step()
     for band in (0.05, 0.1, 0.25):
         m = vd.trace_checks(t, y, r, force, load_step=True, recovery_band=band)
-        assert m["load_recovery_time_s"] == pytest.approx(tau * math.log(1.0 / band), abs=2 * DT)
+        assert m["load_recovery_time_s"] == pytest.approx(TAU * math.log(1.0 / band), abs=2 * DT)
     # 25 %: recovered after tau ln 4 = 0.111 s, inside a 0.15 s spec the 10 % band (0.184 s) fails
     wide = DesignSpecs(measured=("x_p",), load_step_recovery=0.15, load_step_recovery_band=0.25)
     m = vd.trace_checks(t, y, r, force, load_step=True, recovery_band=wide.load_step_recovery_band)
