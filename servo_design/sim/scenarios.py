@@ -444,27 +444,26 @@ def jsonable(v):
     return v
 
 
+#: Per scenario type (and motor flag): the label's words, the dict key, the factor SI -> display
+#: and the number format with its unit.
+_LABELS = {("step", True): ("step", "size", 180 / np.pi, "{:+.1f} deg"),
+           ("step", False): ("step", "size", 1e3, "{:+.1f} mm"),
+           ("load_step", True): ("load-torque step", "force", 1.0, "{:+.3g} N m"),
+           ("load_step", False): ("load step", "force", 1e-3, "{:+.1f} kN"),
+           ("velocity_step", False): ("velocity step", "size", 1e3, "{:+.0f} mm/s"),
+           ("speed_step", False): ("speed step", "size", 60 / (2 * np.pi), "{:+.0f} rpm"),
+           ("force_step", False): ("force step", "size", 1e-3, "{:+.2f} kN"),
+           ("pressure_step", False): ("pressure step", "size", 1e-5, "{:+.1f} bar"),
+           ("ramp", False): ("ramp", "velocity", 1e3, "{:+.0f} mm/s")}
+
+
 def scenario_label(s: dict, motor: bool = False) -> str:
     """Short human label of a scenario dict (SI floats); ``motor``: angles and torques."""
     typ = s.get("type", "?")
-    if typ == "step" and motor:
-        return f"step {float(s.get('size', 0.0)) * 180 / np.pi:+.1f} deg"
-    if typ == "step":
-        return f"step {float(s.get('size', 0.0)) * 1e3:+.1f} mm"
-    if typ == "load_step" and motor:
-        return f"load-torque step {float(s.get('force', 0.0)):+.3g} N m"
-    if typ == "load_step":
-        return f"load step {float(s.get('force', 0.0)) / 1e3:+.1f} kN"
-    if typ == "velocity_step":
-        return f"velocity step {float(s.get('size', 0.0)) * 1e3:+.0f} mm/s"
-    if typ == "speed_step":
-        return f"speed step {float(s.get('size', 0.0)) * 60 / (2 * np.pi):+.0f} rpm"
-    if typ == "force_step":
-        return f"force step {float(s.get('size', 0.0)) / 1e3:+.2f} kN"
-    if typ == "pressure_step":
-        return f"pressure step {float(s.get('size', 0.0)) / 1e5:+.1f} bar"
-    if typ == "ramp":
-        return f"ramp {float(s.get('velocity', 0.0)) * 1e3:+.0f} mm/s"
+    row = _LABELS.get((typ, motor)) or _LABELS.get((typ, False))
+    if row is not None:
+        words, key, factor, fmt = row
+        return f"{words} {fmt.format(float(s.get(key, 0.0)) * factor)}"
     if typ == "sine":
         return f"sine {float(s.get('amplitude', 0.0)) * 1e3:.1f} mm, {float(s.get('frequency', 0.0)):g} Hz"
     if typ == "chirp":
