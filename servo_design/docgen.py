@@ -130,9 +130,11 @@ _NOTES = {
     "identification": "The parameter fit of `servo-design identify` (docs/identification.md). The command "
                       "line's `--fit KEY[=MIN..MAX]` overrides `parameters`; signals without a noise level get "
                       "one estimated from the data.",
-    "report": "`formats`: list of {formats}. `detail_points`: `all`, `corners` (the four corners of the "
-              "grid), `centre`, `none` or a list of `[i, j]` (position index, load index): the "
-              "points that get the full set of plots. The nonlinear verification runs at every grid "
+    "report": "`formats`: list of {formats}. `detail_points`: the points that get their own pages of plots "
+              "(every grid point is drawn in the family figures anyway): `corners` (default: the grid "
+              "corners, each controller's worst point and every failing point, at most `detail_cap`, "
+              "default 8), `all` (every point, whatever the cap; a warning above 20), `centre`, `none` or a "
+              "list of `[i, j]` (position index, load index). The nonlinear verification runs at every grid "
               "point whatever `detail_points` says.",
 }
 

@@ -104,6 +104,8 @@ class LoopData:
     step_t: np.ndarray
     step_y: np.ndarray
     force_step_y: np.ndarray | None = None   # x_p response [m] to a unit step of F_ext [N]
+    #: |T_ry| [dB] on ``freq_hz``: reference to controlled output, the closed loop of the bandwidth.
+    cl_mag_db: np.ndarray | None = None
 
 
 @dataclass
@@ -141,6 +143,7 @@ class DetailPoint:
     traces: list[ScenarioTrace] = field(default_factory=list)
     #: The sinestream check of the linear plant here (servo_design.analysis.frequency_check.FrequencyCheck).
     frequency_check: Any = None
+    reason: str = ""                        # why it is a detail point (corner, worst of PID, fails: ...)
 
 
 @dataclass
@@ -224,6 +227,10 @@ class RunResult:
     controller_exports: dict[str, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
     runs: list[VerificationRun] = field(default_factory=list)   # every verification run, all grid points
     midpoints: list[MidpointRun] = field(default_factory=list)  # the runs between grid points
+    #: The loop of every controller at every grid point (the family figures): point index -> controller -> loop.
+    loops: dict[int, dict[str, LoopData]] = field(default_factory=dict, repr=False)
+    #: The first reference-step run of every controller at every grid point: index -> controller -> trace.
+    family_steps: dict[int, dict[str, ScenarioTrace]] = field(default_factory=dict, repr=False)
 
     @property
     def verification_runs(self) -> list[VerificationRun]:
@@ -395,14 +402,24 @@ def _worse_min(a, b):
     return min(vals) if vals else None
 
 
+def severity_key(d: DesignEntry) -> tuple:
+    """Sort key of a design's verdict, most severe first: failed categories (more first), the largest
+    severity of its failures (achieved / limit, larger first), the number of failed items, |PM|."""
+    sev = max((float(f.get("severity", 0.0)) for f in d.failures), default=0.0)
+    pm = abs(d.phase_margin_deg) if d.phase_margin_deg is not None else -1e9
+    return (d.meets_specs, -len(d.failed_categories), -sev, -len(d.failed_specs), pm)
+
+
 def worst_point(entries) -> int | None:
-    """Index of the point with the smallest phase margin among the failing ones (else overall)."""
+    """Index of the worst point of one controller's (point, design) ``entries``.
+
+    The failing point with the most failed verdict categories, then the largest severity (how far
+    its worst item is off the spec), then the most failed items, then the smallest |phase margin|;
+    without failing points, the point of smallest |phase margin|. Ties: the lower index.
+    """
     if not entries:
         return None
-    failing = [(p, d) for p, d in entries if not d.meets_specs] or entries
-    key = [(-(len(d.failed_specs)), abs(d.phase_margin_deg) if d.phase_margin_deg is not None else -1e9, p.index)
-           for p, d in failing]
-    return min(key)[2]
+    return min(entries, key=lambda pd: (severity_key(pd[1]), pd[0].index))[0].index
 
 
 def point_json(p: PointEntry) -> dict[str, Any]:

@@ -467,7 +467,7 @@ def evaluate_study_variant(v: Variant) -> dict[str, Any]:
         for p in v.overrides:
             val = _get(params, p)
             row[p] = float(val) if isinstance(val, (int, float)) else val
-        row.update(_flat_summary(compute(cfg)))
+        row.update(_flat_summary(compute(cfg, plots=False)))
     except (ConfigError, ValueError, ArithmeticError, np.linalg.LinAlgError) as e:
         row.update({"ok": False, "error": str(e).splitlines()[0][:300]})
         for p, val in v.overrides.items():

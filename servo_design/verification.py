@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace as dc_replace
 
 import numpy as np
 
@@ -25,26 +26,35 @@ LOCAL_STEP_FRACTION = 0.005
 LOCAL_CHECK_BUDGET_S = 20.0
 
 
-def verify_all(plant, lin, points, details, controllers, designs, scheduled, scenarios, specs_obj, sensor,
-                warnings, prog) -> list[VerificationRun]:
-    """Run every scenario with every controller at every grid point; keep full traces at the detail points.
+def verify_all(plant, lin, points, loops, controllers, designs, scheduled, scenarios, specs_obj, sensor,
+               warnings, prog, traces: dict[int, list[ScenarioTrace]] | None = None) -> list[VerificationRun]:
+    """Run every scenario with every controller at every grid point.
 
     Verification does not depend on ``report.detail_points`` (which decides
-    only what is plotted): a point without plots gets only its closed-loop
-    step data (:func:`prediction_loop`) for the linear prediction, and keeps
-    the run's metrics, not its trace. Each run lasts :func:`run_horizon` after
-    its event and is judged by :func:`servo_design.verdict.run_failures`.
+    only what is plotted). ``loops`` (point index -> controller -> loop) gives
+    the linear prediction where the loop was analysed; elsewhere it comes from
+    :func:`prediction_loop`. Each run lasts :func:`run_horizon` after its event,
+    the same for every controller at a point (the longest any of them needs, so
+    that the report compares them on one time window), and is judged by
+    :func:`servo_design.verdict.run_failures`. ``traces``, when given, receives
+    every run's trace by point index (the caller keeps what it plots).
     """
-    by_index = {dp.index: dp for dp in details}
     runs: list[VerificationRun] = []
     for p in points:
-        dp = by_index.get(p.index)
+        own = loops.get(p.index, {})
+        settling = [linear_settling(p, c) for c in controllers]
+        lin_ts = None if any(v is None for v in settling) else max(settling, default=None)
         for c in controllers:
             ctrl = scheduled.get(c)
             if ctrl is None:  # no schedule (reported above): verify the local design instead
                 ctrl = design_at(designs[c], p.grid_index, c).controller
-            loop = dp.loops.get(c) if dp is not None else quiet_loop(lin, designs[c], p.grid_index, c, specs_obj)
-            lin_ts = linear_settling(p, c)
+            loop = own.get(c) or quiet_loop(lin, designs[c], p.grid_index, c, specs_obj)
+            longest = max(run_horizon(specs_obj, lin_ts, sc) for sc in scenarios) if scenarios else 0.0
+            if loop is not None and loop.step_t.size and loop.step_t[-1] < longest:
+                # the linear prediction over the whole run (it would be held at its last value after)
+                longer = quiet_loop(lin, designs[c], p.grid_index, c, specs_obj, horizon=longest)
+                loop = loop if longer is None else dc_replace(loop, step_t=longer.step_t, step_y=longer.step_y,
+                                                             force_step_y=longer.force_step_y)
             for sc in scenarios:
                 h = run_horizon(specs_obj, lin_ts, sc)
                 try:
@@ -54,8 +64,8 @@ def verify_all(plant, lin, points, details, controllers, designs, scheduled, sce
                     fails = judge(tr.metrics, sc, tr.label, specs_obj, h, "nonlinear", plant)
                     runs.append(VerificationRun(p.index, c, tr.scenario, tr.label, tr.metrics, tr.signal,
                                                 failures=[f.as_dict() for f in fails]))
-                    if dp is not None:
-                        dp.traces.append(tr)
+                    if traces is not None:
+                        traces.setdefault(p.index, []).append(tr)
                 except Exception as exc:
                     text = (f"nonlinear {scenario_label(sc, plant.is_motor)}: the run failed "
                             f"({type(exc).__name__}: {exc})")

@@ -29,13 +29,13 @@ from .analysis.frequency_check import check_details
 from .analysis.loops import loop_data, spec_rows
 from .analysis.plant_figures import derived_figures, parameter_table, physics_curves
 from .outputs.write import write_outputs
-from .points import point_label, select_detail_points
+from .points import DETAIL_CAP, MANY_DETAILS, detail_reasons, point_label, select_detail_points
 from .progress import Progress, StageTimer
 from .results import CONTROLLER_LABELS, DetailPoint, RunResult, dedupe
 from .sim.scenarios import sensor_from_config
 from .stages import (check_between, controller_exports, design_points, gain_tables, point_entries, refined_grid,
                      robustness_check, schedule_design, trim_and_linearize, grid_axes)
-from .verdict import CATEGORIES, assemble
+from .verdict import CATEGORIES, STEP_TYPES, assemble
 from .verification import local_checks, short_list, trace_warnings, verify_all, verify_midpoints
 
 
@@ -92,8 +92,13 @@ def print_timings(timings: dict[str, float]) -> None:
     Console().print(tab)
 
 
-def compute(config, progress: Progress | None = None, timer: StageTimer | None = None) -> RunResult:
-    """Compute a :class:`RunResult` from a config without writing anything."""
+def compute(config, progress: Progress | None = None, timer: StageTimer | None = None,
+            plots: bool = True) -> RunResult:
+    """Compute a :class:`RunResult` from a config without writing anything.
+
+    ``plots=False`` (a sweep's variants) skips what only the report's figures need: the loop
+    analysis of every grid point and the detail points (the verdict is the same).
+    """
     prog = progress or Progress(False)
     timer = timer or StageTimer()
     # config-level findings (pipeline rule, sample time against bandwidth, ...) belong in the report too
@@ -170,30 +175,24 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
             prog.advance()
 
     scenarios = [dict(s) for s in (getattr(config, "scenarios", None) or [{"type": "step", "size": 0.01}])]
-    detail_idx, rule = select_detail_points(getattr(config, "detail_points", "all"), positions, loads, points,
-                                            mode=getattr(config, "detail_points_mode", None))
-    rule += f" (plots only; the nonlinear verification runs at all {len(points)} grid points)"
-
-    prog.stage("Analyse detail points", total=len(detail_idx) * len(controllers))
-    details = []
-    with timer("detail analysis"):
-        for k in detail_idx:
-            p = points[k]
-            dp = DetailPoint(p.index, p.grid_index, point_label(p, load_axis, plant))
+    prog.stage("Analyse loops", total=len(points) * len(controllers))
+    loops: dict[int, dict[str, Any]] = {}
+    with timer("loop analysis"):     # every grid point: the report draws them all as families
+        for p in points if plots else ():
             for c in controllers:
                 try:
-                    dp.loops[c] = loop_data(lin, designs[c], p.grid_index, c, specs_obj, plant)
+                    loops.setdefault(p.index, {})[c] = loop_data(lin, designs[c], p.grid_index, c, specs_obj, plant)
                 except Exception as exc:
                     warnings.append(f"The loop analysis of {CONTROLLER_LABELS.get(c, c)} at point {p.index} failed "
                                     f"({type(exc).__name__}: {exc}); its detail figures are missing.")
                 prog.advance()
-            details.append(dp)
 
     sensor = sensor_from_config(getattr(config, "sensor", None))
     prog.stage("Nonlinear verification", total=len(points) * len(controllers) * len(scenarios))
+    traces: dict[int, list] = {}
     with timer("nonlinear verification"):
-        runs = verify_all(plant, lin, points, details, controllers, designs, scheduled, scenarios, specs_obj,
-                           sensor, warnings, prog)
+        runs = verify_all(plant, lin, points, loops, controllers, designs, scheduled, scenarios, specs_obj,
+                          sensor, warnings, prog, traces=traces if plots else None)
 
     n_mid = 0 if fine is None else int(np.prod(np.shape(fine.ops.x_p)[:2])) - n
     prog.stage("Nonlinear verification between grid points", total=n_mid * len(controllers) * len(scenarios))
@@ -205,16 +204,20 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
     with timer("local nonlinear checks"):
         local_checks(plant, lin, designs, points, controllers, warnings, prog)
 
-    # after the verification: the compiled simulator is loaded by then, so this stage costs only its runs
-    prog.stage("Linearization check (sinestream)", total=1)
-    with timer("frequency check"):
-        warnings += check_details(plant, lin, details, points, designs, controllers, specs_obj.controlled)
-    prog.done()
-
     assemble(points, controllers, runs, mids, between, (positions.size, loads.size),
              lambda ab: _refined_label(fine, ab, plant))
     warnings += trace_warnings(runs)
     warnings += _spec_warnings(points, controllers)
+    details, rule = (_detail_points(config, positions, loads, load_axis, points, controllers, loops, traces, plant,
+                                    warnings) if plots else ([], "none (no report)"))
+    # at the detail points, chosen on the verdict; after the verification the compiled simulator is
+    # loaded, so this stage costs only its runs
+    prog.stage("Linearization check (sinestream)", total=1)
+    with timer("frequency check"):
+        warnings += check_details(plant, lin, details, points, designs, controllers, specs_obj.controlled)
+    prog.done()
+    family = {k: {tr.controller: tr for tr in reversed(trs) if tr.scenario in STEP_TYPES}
+              for k, trs in traces.items()}     # (reversed: the first step run of each controller wins)
 
     return RunResult(
         name=str(config.name), description=str(getattr(config, "description", "") or ""),
@@ -225,7 +228,8 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
         controllers=controllers, points=points, schedules=schedules, between_points=between,
         details=details, curves=curves, warnings=dedupe(warnings), timings=dict(timer.times),
         scenarios=scenarios, detail_rule=rule, linear_grid=lin, runs=runs, midpoints=mids,
-        controller_exports=controller_exports(designs, scheduled, controllers, specs_obj))
+        controller_exports=controller_exports(designs, scheduled, controllers, specs_obj),
+        loops=loops, family_steps=family)
 
 
 def versions() -> dict[str, str]:
@@ -248,6 +252,22 @@ def resolved_parameters(config) -> dict[str, Any]:
 # =============================================================================
 # Detail points
 # =============================================================================
+def _detail_points(config, positions, loads, load_axis, points, controllers, loops, traces, plant, warnings):
+    """(detail points with their loops, traces and reasons, the rule in words), chosen on the verdict."""
+    idx, rule = select_detail_points(getattr(config, "detail_points", "corners"), positions, loads, points,
+                                     mode=getattr(config, "detail_points_mode", None),
+                                     cap=getattr(config, "detail_cap", DETAIL_CAP), controllers=controllers)
+    if len(idx) > MANY_DETAILS:
+        warnings.append(f"With report.detail_points: all the report has {len(idx)} detail points (more than "
+                        f"{MANY_DETAILS}): it is long and slow to write. The family figures show every point "
+                        "already; the default (corners) picks the corners, the worst and the failing points.")
+    reasons = detail_reasons(idx, points, controllers, positions.size, loads.size, CONTROLLER_LABELS)
+    details = []
+    for k in idx:
+        p = points[k]
+        details.append(DetailPoint(p.index, p.grid_index, point_label(p, load_axis, plant),
+                                   loops=dict(loops.get(k, {})), traces=list(traces.get(k, [])), reason=reasons[k]))
+    return details, rule + f" (plots only; the nonlinear verification runs at all {len(points)} grid points)"
 
 
 # =============================================================================

@@ -58,17 +58,24 @@ def _result(n_x=3, n_l=2, description=EVIL, fail_at=(1,)):
             points.append(res.PointEntry(k, (i, j), pos[i], loads[j], 1e7, 5e6, 0.0, 0.0, 40.0 + i, 0.1,
                                         np.array([-1 + 250j, -1 - 250j, 0]), {"K_Qx_A": 1e-3},
                                         {"pid": de}))
+    # every point its own loop (a gain growing with the index: the family curves tell the points apart)
+    loops = {k: {"pid": _loop(K=20.0 + 2.0 * k)} for k in range(n_x * n_l)}
+    t = np.linspace(0, 0.3, 100)
+
+    def trace(k):
+        x0 = points[k].x_p
+        a = 20.0 + k
+        return res.ScenarioTrace("pid", "step", "step +5.0 mm", t, x0 + 0.005 * (1 - np.exp(-a * t)),
+                                 np.full_like(t, x0 + 0.005), x0 + 0.005 * (1 - np.exp(-(a + 1) * t)),
+                                 t * 0 + 1e7, t * 0 + 5e6, 0.1 * np.exp(-a * t),
+                                 {"rise_time_s": 0.11, "overshoot_pct": 0.0, "cavitation": False,
+                                  "saturation_time_s": 0.0, "p_A_min": 9e6, "p_A_max": 1.1e7, "horizon_s": 0.3},
+                                 y=x0 + 0.005 * (1 - np.exp(-a * t)))
     details = []
     for k in (0, n_x * n_l - 1):
-        d = res.DetailPoint(k, points[k].grid_index, pts.point_label(points[k], "p_L"))
-        d.loops["pid"] = _loop()
-        t = np.linspace(0, 0.3, 100)
-        x0 = points[k].x_p
-        d.traces.append(res.ScenarioTrace("pid", "step", "step +5.0 mm", t, x0 + 0.005 * (1 - np.exp(-20 * t)),
-                                         np.full_like(t, x0 + 0.005), x0 + 0.005 * (1 - np.exp(-21 * t)),
-                                         t * 0 + 1e7, t * 0 + 5e6, 0.1 * np.exp(-20 * t),
-                                         {"rise_time_s": 0.11, "overshoot_pct": 0.0, "cavitation": False,
-                                          "saturation_time_s": 0.0, "p_A_min": 9e6, "p_A_max": 1.1e7}))
+        d = res.DetailPoint(k, points[k].grid_index, pts.point_label(points[k], "p_L"), reason="grid corner")
+        d.loops["pid"] = loops[k]["pid"]
+        d.traces.append(trace(k))
         details.append(d)
     sched = {"Kp": np.array([[10.0 + i] * n_l for i in range(n_x)]),
              "Ki": np.array([[1.0 + j for j in range(n_l)]] * n_x)}
@@ -81,7 +88,8 @@ def _result(n_x=3, n_l=2, description=EVIL, fail_at=(1,)):
         grid={"positions": pos, "loads": loads}, load_axis="p_L", specs=specs, controllers=["pid"],
         points=points, schedules={"pid": sched}, between_points={}, details=details,
         curves=plant_figures.physics_curves(plant), warnings=["pipeline rule: <line> too long"], timings={"design": 1.0},
-        scenarios=[{"type": "step", "size": 0.005}], detail_rule="test")
+        scenarios=[{"type": "step", "size": 0.005}], detail_rule="test", loops=loops,
+        family_steps={k: {"pid": trace(k)} for k in range(n_x * n_l)})
 
 
 @pytest.fixture(scope="module")
@@ -97,8 +105,8 @@ def rendered(tmp_path_factory):
 def test_every_figure_is_written_and_embedded_once(rendered):
     res, figs, folder, _ = rendered
     html = (folder / "report.html").read_text(encoding="utf-8")
-    # 1 summary + 2 system + 2 maps + 1 schedule + 3 per detail point
-    assert len(figs) == 6 + 3 * len(res.details)
+    # 1 summary + 2 system + 2 maps + 1 schedule + 3 families per controller + 4 per detail point
+    assert len(figs) == 6 + 3 * len(res.controllers) + 4 * len(res.details)
     imgs = re.findall(r'<img src="data:image/png;base64,([A-Za-z0-9+/=]+)"', html)
     assert len(imgs) == len(figs)
     for f, b64 in zip(figs, imgs):
@@ -162,7 +170,7 @@ def test_summary_reports_worst_case_and_pass_counts(rendered):
 def test_bode_marks_margins_at_the_closed_form_values():
     """Closed form: phase crossover at omega_h with |L| = K / (2 zeta_h omega_h); the markers sit there."""
     import matplotlib.pyplot as plt
-    from servo_design.report.plots import fig_bode
+    from servo_design.report.detail import fig_bode
     res = _result()
     d = res.details[0]
     K, wh, zh = 20.0, 2 * np.pi * 40, 0.2
@@ -184,8 +192,9 @@ def test_figure_jobs_follow_the_result():
     res = _result(n_x=2, n_l=1)
     ids = [j[0] for j in figure_jobs(res)]
     assert "maps_design" in ids and "schedule_pid" in ids
-    assert [i for i in ids if i.startswith("point")] == ["point0_bode", "point0_loci", "point0_step",
-                                                          "point1_bode", "point1_loci", "point1_step"]
+    assert [i for i in ids if i.startswith("point")] == [f"point{k}_{kind}" for k in (0, 1) for kind in
+                                                          ("bode", "sensitivity", "loci", "step")]
+    assert [i for i in ids if i.startswith("family")] == ["family_pid_bode", "family_pid_locus", "family_pid_steps"]
 
 
 def test_one_dimensional_grid_draws(tmp_path):
@@ -265,12 +274,163 @@ def test_reused_figures_draw_as_fresh_ones(tmp_path):
         plots._save_png(fig, tmp_path / name)
         with Image.open(tmp_path / name) as im:
             return np.asarray(im).copy()
-    for fn in (plots.fig_bode, plots.fig_loci, plots.fig_steps):
+    from servo_design.report import detail, families
+    for fn in (detail.fig_bode, detail.fig_sensitivity, detail.fig_loci, detail.fig_steps):
         plots._REUSE.clear()
         png(fn(res, res.details[0]), "first.png")
         reused = png(fn(res, res.details[1]), "reused.png")
         plots._REUSE.clear()
         fresh = png(fn(res, res.details[1]), "fresh.png")
         assert reused.shape == fresh.shape and np.array_equal(reused, fresh), fn.__name__
+    other = _result(n_x=2, n_l=2, fail_at=(0, 3))   # another grid and other failing points on the reused figure
+    for fn in (families.fig_family_bode, families.fig_family_locus, families.fig_family_steps):
+        plots._REUSE.clear()
+        png(fn(res, "pid"), "first.png")
+        reused = png(fn(other, "pid"), "reused.png")
+        plots._REUSE.clear()
+        fresh = png(fn(other, "pid"), "fresh.png")
+        assert reused.shape == fresh.shape and np.array_equal(reused, fresh), fn.__name__
     for fn, args in ((plots.fig_pass_fail, ()), (plots.fig_design_maps, ()), (plots.fig_schedule, ("pid",))):
         assert fn(res, *args).get_layout_engine() is None
+
+
+# ---------------------------------------------------------------------------
+# families and detail points
+# ---------------------------------------------------------------------------
+def _segments(ax):
+    """(segments, is the red outline) of every LineCollection of ``ax``."""
+    from matplotlib.collections import LineCollection
+    from matplotlib.colors import to_rgba
+    from servo_design.report.families import FAIL
+    out = []
+    for col in ax.collections:
+        if isinstance(col, LineCollection):
+            red = len(col.get_colors()) and all(np.allclose(c[:3], to_rgba(FAIL)[:3]) for c in col.get_colors())
+            out += [(np.asarray(seg), bool(red)) for seg in col.get_segments()]
+    return out
+
+
+def _holds(segs, curve, red=None) -> bool:
+    return any(seg.shape == curve.shape and np.allclose(seg, curve) and (red is None or r == red)
+               for seg, r in segs)
+
+
+def test_every_grid_point_is_in_the_family_figures():
+    """Each grid point's own curve (its loop's Bode, its design's closed-loop poles, its linear step and
+    its nonlinear step as a fraction of the step, 1 - exp(-a t) in closed form) is drawn, and exactly the
+    failing points are drawn again over the red outline."""
+    from servo_design.report import families
+    fail_at = (1, 4)
+    res = _result(n_x=3, n_l=2, fail_at=fail_at)
+    fig = families.fig_family_bode(res, "pid")
+    am, ap = fig.axes[:2]
+    mags, phs = _segments(am), _segments(ap)
+    for p in res.points:
+        L = res.loops[p.index]["pid"]
+        assert _holds(mags, np.column_stack([L.freq_hz, L.mag_db]), red=False), p.index
+        assert _holds(phs, np.column_stack([L.freq_hz, L.phase_deg]), red=False), p.index
+        assert _holds(mags, np.column_stack([L.freq_hz, L.mag_db]), red=True) == (p.index in fail_at), p.index
+    assert sum(r for _, r in mags) == len(fail_at)
+    fig = families.fig_family_locus(res, "pid")
+    for ax in fig.axes[:2]:
+        marks = [ln for ln in ax.get_lines() if ln.get_marker() not in ("None", "", None)]
+        for p in res.points:
+            cl = res.loops[p.index]["pid"].cl_poles / (2 * np.pi)
+            hit = [ln for ln in marks if ln.get_xdata().size == cl.size
+                   and np.allclose(np.sort_complex(ln.get_xdata() + 1j * ln.get_ydata()), np.sort_complex(cl))]
+            assert len(hit) == 1, p.index
+            assert (hit[0].get_markeredgecolor() == families.FAIL) == (p.index in fail_at)
+    fig = families.fig_family_steps(res, "pid")
+    al, an = fig.axes[:2]
+    lin, nonlin = _segments(al), _segments(an)
+    t = np.linspace(0, 0.3, 100)
+    for p in res.points:
+        L = res.loops[p.index]["pid"]
+        assert _holds(lin, np.column_stack([L.step_t * 1e3, L.step_y]), red=False)
+        a = 20.0 + p.index                                   # the fixture's nonlinear step: 1 - exp(-a t)
+        assert _holds(nonlin, np.column_stack([t * 1e3, 1 - np.exp(-a * t)]), red=False), p.index
+
+
+def _verdict_points(nx, nl, fails):
+    """Grid points whose designs fail as ``fails`` says: {controller: {index: [(category, severity), ...]}}."""
+    out = []
+    for k in range(nx * nl):
+        designs = {}
+        for c, table in fails.items():
+            fl = [{"category": cat, "text": f"{cat} item {n}", "severity": sev}
+                  for n, (cat, sev) in enumerate(table.get(k, []))]
+            designs[c] = res.DesignEntry(c, {}, 10.0, 70.0 - k, 5.0, 5.0, {}, not fl, [f["text"] for f in fl],
+                                        failures=fl)
+        out.append(res.PointEntry(k, divmod(k, nl), 0.1 * k, 0.0, 0.0, 0.0, 0.0, 0.0, 40.0, 0.2, np.zeros(0),
+                                  {}, designs))
+    return out
+
+
+def test_detail_points_hold_each_controllers_worst_point_and_its_failing_points():
+    """Worst by construction: PID fails 3 categories at #7 (severity 1.1) and one at #9 with a far larger
+    severity (the count of categories comes first); LQI fails one category each at #5, #12, #13, #13 the
+    most severe. The corners of the 5 x 3 grid are 0, 2, 12, 14."""
+    fails = {"pid": {2: [("linear", 1.5)], 7: [("linear", 1.1), ("nonlinear", 1.1), ("schedule", 1.1)],
+                     9: [("nonlinear", 50.0)]},
+             "lqi": {5: [("sampled", 1.2)], 12: [("linear", 1.3)], 13: [("linear", 4.0)]}}
+    points = _verdict_points(5, 3, fails)
+    pos, loads = np.arange(5.0), np.arange(3.0)
+    assert res.worst_point([(p, p.designs["pid"]) for p in points]) == 7
+    assert res.worst_point([(p, p.designs["lqi"]) for p in points]) == 13
+    idx, rule = pts.select_detail_points("corners", pos, loads, points, cap=8, controllers=["pid", "lqi"])
+    assert idx == [0, 2, 5, 7, 9, 12, 13, 14] and "not shown" not in rule
+    # a tighter cap keeps the worst points and the corners first; the rule names the failing points left out
+    idx, rule = pts.select_detail_points("corners", pos, loads, points, cap=6, controllers=["pid", "lqi"])
+    assert idx == [0, 2, 7, 12, 13, 14]
+    assert "2 failing points beyond the cap not shown: #9, #5" in rule
+    # all: every point, the cap notwithstanding
+    assert pts.select_detail_points("all", pos, loads, points, cap=6)[0] == list(range(15))
+    why = pts.detail_reasons([0, 7, 13], points, ["pid", "lqi"], 5, 3, {"pid": "PID", "lqi": "LQI"})
+    assert why[0] == "grid corner"
+    assert why[7] == "worst point of PID, fails: PID (linear, nonlinear, schedule)"
+    assert why[13] == "worst point of LQI, fails: LQI (linear)"
+
+
+def test_every_figure_named_in_the_report_exists_and_is_embedded(rendered):
+    """The figures the HTML names (figure ids), the files in figures/ and the figure references are the
+    same set; each detail section embeds its point's four figures and the families section three per
+    controller."""
+    res, figs, folder, _ = rendered
+    html = (folder / "report.html").read_text(encoding="utf-8")
+    named = re.findall(r'<figure id="fig-([\w-]+)"><img src="data:image/png;base64,([A-Za-z0-9+/=]+)"', html)
+    files = {p.stem for p in (folder / "figures").iterdir()}
+    assert {n for n, _ in named} == files == {f.id for f in figs}
+    for n, b64 in named:
+        assert base64.b64decode(b64) == (folder / "figures" / f"{n}.png").read_bytes(), n
+    fam = html[html.index('<section id="families"'):html.index('<section id="point-')]
+    for c in res.controllers:
+        for kind in ("bode", "locus", "steps"):
+            assert f'id="fig-family_{c}_{kind}"' in fam
+    for k, d in enumerate(res.details):
+        start = html.index(f'<section id="point-{d.index}"')
+        sec = html[start:html.index("</section>", start)]
+        for kind in ("bode", "sensitivity", "loci", "step"):
+            assert f'id="fig-point{d.index}_{kind}"' in sec, (d.index, kind)
+        assert f"6.{k + 1}</td><td>{d.label}</td><td>{d.reason}" in fam
+
+
+def test_step_figure_holds_the_linear_prediction_and_lets_a_diverging_one_run_off():
+    """The step's y-limits hold the linear prediction when it overshoots past the nonlinear run (it was
+    clipped before), and leave out one that diverges (a note names the scenario), so that the run
+    stays readable."""
+    from servo_design.report import detail
+    res = _result()
+    d = res.details[0]
+    tr = d.traces[0]
+    t, x0 = tr.t, tr.x_p[0]
+    tr.x_p_linear = x0 + 0.005 * (1 - np.exp(-20 * t) * np.cos(60 * t))      # ~40 % overshoot, 7 mm peak
+    fig = detail.fig_steps(res, d)
+    lo, hi = fig.axes[0].get_ylim()
+    peak = float(np.max(tr.x_p_linear - x0)) * 1e3
+    assert peak > 1.3 * float(np.max(tr.x_p - x0)) * 1e3 and lo < 0.0 and hi > peak
+    assert not fig.texts
+    tr.x_p_linear = x0 + 0.005 * np.exp(40 * t)                              # diverges to ~800 m
+    fig = detail.fig_steps(res, d)
+    lo, hi = fig.axes[0].get_ylim()
+    assert hi < 10.0                                                          # mm: the run's scale
+    assert any("leaves the axes" in txt.get_text() and tr.label in txt.get_text() for txt in fig.texts)

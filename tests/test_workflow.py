@@ -64,8 +64,13 @@ def test_every_output_is_written(done):
     figs = sorted(p.name for p in (out / "figures").iterdir())
     assert "summary_pass_fail.png" in figs and "valve_curves.png" in figs
     for d in res.details:
-        for kind in ("bode", "loci", "step"):
+        for kind in ("bode", "sensitivity", "loci", "step"):
             assert f"point{d.index}_{kind}.png" in figs
+    for kind in ("bode", "locus", "steps"):
+        assert f"family_pid_{kind}.png" in figs
+    # the families draw every grid point: each has its loop and its nonlinear step run
+    assert sorted(res.loops) == [p.index for p in res.points]
+    assert all("pid" in res.family_steps[p.index] for p in res.points)
     html = (out / "report.html").read_text(encoding="utf-8")
     assert html.count("<img ") == len(figs)
     assert "<script" not in html and "&lt;script&gt;" in html
@@ -191,6 +196,11 @@ def test_loop_data_is_consistent(done):
         if abs(L.rl_gains[k1] - 1.0) < 1e-9:
             for z in L.cl_poles:
                 assert np.min(np.abs(L.rl_roots[k1] - z)) <= 1e-6 * max(abs(z), 1.0)
+        # |T_ry| is 3 dB below its low-frequency value at the design's bandwidth (the -3 dB definition)
+        bw = res.points[d.index].designs["pid"].bandwidth_hz
+        if bw is not None and L.cl_mag_db is not None:
+            assert np.interp(np.log(bw), np.log(L.freq_hz), L.cl_mag_db) == pytest.approx(
+                L.cl_mag_db[0] - 20 * np.log10(np.sqrt(2)), abs=0.1)
         # the Bode data cross 0 dB where the analysis says the crossover is
         if L.crossover_hz is not None:
             assert np.interp(np.log(L.crossover_hz), np.log(L.freq_hz), L.mag_db) == pytest.approx(0.0, abs=0.3)
@@ -279,8 +289,9 @@ def test_sanitize_replaces_non_finite_values():
 def test_detail_point_rule():
     pos, loads = np.arange(9.0), np.arange(5.0)
     idx, rule = points.select_detail_points("all", pos, loads)
-    assert idx == [0, 4, 40, 44, 22] and "corners" in rule
-    assert points.select_detail_points("all", pos[:2], loads[:3])[0] == list(range(6))
+    assert idx == list(range(45)) and "all 45" in rule          # all means all, whatever the cap
+    idx, rule = points.select_detail_points("corners", pos, loads)   # no verdict given: the corners
+    assert idx == [0, 4, 40, 44] and "corners" in rule
     assert points.select_detail_points([(0, 1), (8, 4)], pos, loads)[0] == [1, 44]
     assert points.select_detail_points([(0.2, 3.9)], pos, loads)[0] == [4]
     assert points.select_detail_points(None, pos, loads, mode="none")[0] == []
@@ -313,3 +324,21 @@ def test_benchmark_script_smoke(capsys):
     out = capsys.readouterr().out
     for stage in ("trim + linearize", "design", "nonlinear verification", "figures", "report html", "total run"):
         assert stage in out
+
+
+def test_detail_points_all_overrides_the_cap_and_warns_above_twenty():
+    from types import SimpleNamespace
+    from servo_design.results import DesignEntry, PointEntry
+    pos, loads = np.linspace(0.05, 0.45, 7), np.linspace(-5e6, 5e6, 3)
+    pts = [PointEntry(k, divmod(k, 3), float(pos[k // 3]), float(loads[k % 3]), 0.0, 0.0, 0.0, 0.0, 40.0, 0.2,
+                      np.zeros(0), {}, {"pid": DesignEntry("pid", {}, 10.0, 60.0, 5.0, 5.0, {}, True, [])})
+           for k in range(21)]
+    warnings = []
+    cfg = SimpleNamespace(detail_points="all", detail_points_mode="all", detail_cap=2)
+    details, rule = wf._detail_points(cfg, pos, loads, "p_L", pts, ["pid"], {}, {}, None, warnings)
+    assert [d.index for d in details] == list(range(21)) and "all 21" in rule
+    assert len(warnings) == 1 and "21 detail points (more than 20)" in warnings[0]
+    # the default choice keeps to the cap; nothing fails here, so the worst point is the smallest |PM| (ties: #0)
+    cfg = SimpleNamespace(detail_points="corners", detail_points_mode="corners", detail_cap=2)
+    details, _ = wf._detail_points(cfg, pos, loads, "p_L", pts, ["pid"], {}, {}, None, warnings)
+    assert [d.index for d in details] == [0, 2] and details[0].reason == "grid corner, worst point of PID"

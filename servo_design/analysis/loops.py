@@ -11,10 +11,10 @@ from ..config import MAX_STEP_HORIZON_S
 from ..results import LoopData, num_or_none
 
 
-def quiet_loop(lin, grid_design, ij, method, specs) -> LoopData | None:
+def quiet_loop(lin, grid_design, ij, method, specs, horizon: float | None = None) -> LoopData | None:
     """:func:`prediction_loop` of a point without plots, or None (the run then uses the 0.3 s default horizon)."""
     try:
-        return prediction_loop(lin, grid_design, ij, method, specs)
+        return prediction_loop(lin, grid_design, ij, method, specs, horizon)
     except Exception:  # noqa: BLE001 - a detail point reports this failure; here it only costs the prediction
         return None
 
@@ -167,19 +167,33 @@ def loop_data(lin, grid_design, ij, method, specs, plant) -> LoopData:
     except Exception:
         zeros = np.zeros(0, complex)
     cl_poles, t, y, yf = _closed_loop_steps(lin, ij, P, (Ak, Bk, Ck, Dk), n_ref, meas, a, specs)
+    cl_db = _reference_response_db(P, (Ak, Bk, Ck, Dk), n_ref, meas, specs, 2 * np.pi * f)
     gm, pm = num_or_none(a.gain_margin_db), num_or_none(a.phase_margin_deg)
     wc, w180 = num_or_none(a.crossover_hz), num_or_none(getattr(a, "phase_crossover_hz", None))
     if w180 is None and gm is not None:
         w180 = _phase_crossover(f, mag, phase, gm)
     return LoopData(method, f, mag, phase, gm, pm, wc, w180 if gm is not None else None, gains, roots, poles,
-                    zeros, cl_poles, t, y, yf)
+                    zeros, cl_poles, t, y, yf, cl_db)
 
 
-def _closed_loop_steps(lin, ij, P, K, n_ref, meas, a, specs):
-    """(closed-loop poles, t, unit reference step, unit F_ext step) of the controlled signal of a local loop."""
+def _reference_response_db(P, K, n_ref, meas, specs, omega) -> np.ndarray:
+    """|T_ry(jw)| [dB] of the first reference to the controlled signal (the bandwidth's closed loop)."""
     from . import core as an
     A, B, C, D = an.closed_loop(P, PlainSS(*K), n_ref)
-    t = np.linspace(0.0, step_horizon(a), 400)
+    ctl = getattr(specs, "controlled", "x_p")
+    k = meas.index(ctl) if ctl in meas else 0
+    with np.errstate(all="ignore"):
+        T = an.ss_response(A, B[:, :1], C[k:k + 1], D[k:k + 1, :1], omega)[:, 0, 0]
+        return 20 * np.log10(np.maximum(np.abs(T), 1e-300))
+
+
+def _closed_loop_steps(lin, ij, P, K, n_ref, meas, a, specs, horizon: float | None = None):
+    """(closed-loop poles, t, unit reference step, unit F_ext step) of the controlled signal of a local loop,
+    over ``horizon`` [s] (default :func:`step_horizon`; exact at the samples: the input is a step)."""
+    from . import core as an
+    A, B, C, D = an.closed_loop(P, PlainSS(*K), n_ref)
+    h = step_horizon(a) if horizon is None else float(horizon)
+    t = np.linspace(0.0, h, int(np.clip(400 * h / step_horizon(a), 400, 4000)))
     ctl = getattr(specs, "controlled", "x_p")
     k = meas.index(ctl) if ctl in meas else 0
     y = _step(A, B[:, :1], C[k:k + 1], D[k:k + 1, :1], t)
@@ -191,13 +205,14 @@ def _closed_loop_steps(lin, ij, P, K, n_ref, meas, a, specs):
     return np.linalg.eigvals(A), t, y, yf
 
 
-def prediction_loop(lin, grid_design, ij, method, specs) -> LoopData:
-    """The step part of :func:`loop_data` only (no Bode, root locus or zeros): what a verification run needs
-    at a point without plots, its horizon and the linear prediction."""
+def prediction_loop(lin, grid_design, ij, method, specs, horizon: float | None = None) -> LoopData:
+    """The step part of :func:`loop_data` only (no Bode, root locus or zeros): what a verification run needs,
+    its horizon and the linear prediction (over ``horizon`` [s] when given)."""
     d = design_at(grid_design, ij, method)
     n_ref, meas = controller_io(d, specs)
     P = plant_for(lin, ij, meas)
-    cl_poles, t, y, yf = _closed_loop_steps(lin, ij, P, _ctrl_mats(d.system), n_ref, meas, d.analysis, specs)
+    cl_poles, t, y, yf = _closed_loop_steps(lin, ij, P, _ctrl_mats(d.system), n_ref, meas, d.analysis, specs,
+                                            horizon)
     e = np.zeros(0)
     return LoopData(method, e, e, e, None, None, None, None, e, np.zeros((0, 0)), e, e, cl_poles, t, y, yf)
 

@@ -119,7 +119,7 @@ def parse_config(data: Any, *, source: str = "config", sha256: str = "") -> RunC
                     scenarios=[dict(s) for s in scen], sensor=sensor,
                     report_formats=list(m.report.formats or list(FORMATS)), detail_pairs=detail,
                     detail_points_mode=mode, config_sha256=sha256, source=source, warnings=warnings,
-                    _extra=extra)
+                    detail_cap=m.report.detail_cap or 8, _extra=extra)
     try:
         cfg.build_plant()
     except ValueError as e:

@@ -34,6 +34,7 @@ class RunConfig:
     config_sha256: str
     source: str = ""
     warnings: list[str] = field(default_factory=list)
+    detail_cap: int = 8                # report.detail_cap (servo_design.points.DETAIL_CAP)
     _extra: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @property
@@ -125,7 +126,7 @@ class RunConfig:
                          "robustness": dict(self.design["robustness"]), "specs": dict(self.design["specs"])}
         out["verification"] = {"scenarios": [dict(s) for s in self.scenarios], "sensor": dict(self.sensor)}
         out["report"] = {"formats": list(self.report_formats), "detail_points": self.detail_points_mode,
-                         "detail_pairs": [list(p) for p in self.detail_pairs]}
+                         "detail_pairs": [list(p) for p in self.detail_pairs], "detail_cap": self.detail_cap}
         return out
 
     def derived(self) -> dict[str, Any]:

@@ -209,6 +209,12 @@ def _detail_points(v):
     return out
 
 
+def _detail_cap(v):
+    if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 1000:
+        raise _Problem(f"{_raw(v)[:40]} is not a count of detail points, expected an integer 1 ... 1000")
+    return v
+
+
 def _delay(v):
     from ..design.specs import MAX_DELAY
     if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_DELAY:
@@ -357,11 +363,13 @@ def _build_schema():
                                 scenarios=_v(_list_of(_scenario, "scenarios", unique=False, allow_single=False)),
                                 sensor=_sub(sensor))
     _SCHEMA["report.formats"] = ("Report formats: html, pdf (default both)", False)
-    _SCHEMA["report.detail_points"] = ("Grid points with full plots: all, corners, centre, none or a list of "
-                                       "[i, j] (default corners)", False)
+    _SCHEMA["report.detail_points"] = ("Grid points with full plots: corners (the corners, each controller's worst "
+                                       "point and every failing point, at most detail_cap), all, centre, none or "
+                                       "a list of [i, j] (default corners)", False)
+    _SCHEMA["report.detail_cap"] = ("Most detail points of detail_points: corners (default 8)", False)
     report = create_model("ReportConfig", __base__=_Section,
                           formats=_v(_list_of(_choice(FORMATS, "a format"), "formats")),
-                          detail_points=_v(_detail_points))
+                          detail_points=_v(_detail_points), detail_cap=_v(_detail_cap))
     root = create_model(
         "RunConfigModel", __base__=_Section,
         name=_v(_string(r"[A-Za-z0-9_-]{1,64}", "may contain only letters, digits, - and _ (1 to 64 of them)"),

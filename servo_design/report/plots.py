@@ -79,6 +79,9 @@ def _figure(kind: str | None, nrows: int, ncols: int, height: float, **subplot_k
             leg.remove()
         for t in list(fig.texts):
             t.remove()
+        for ax in list(fig.axes):            # axes added by the caller (a colour bar) go, the grid stays
+            if not any(ax is a for a in axs.flat):
+                ax.remove()
         for ax in axs.flat:
             _clear_data(ax)
         return fig, axs
@@ -114,10 +117,36 @@ def _save_png(fig, path: Path) -> None:
     figure gains nothing from it, and WeasyPrint would split it into a second image)."""
     from PIL import Image
     fig.set_dpi(DPI)
+    _fix_label_positions(fig)
     fig.canvas.draw()
     w, h = fig.canvas.get_width_height(physical=True)
     rgb = Image.frombuffer("RGBA", (w, h), fig.canvas.buffer_rgba(), "raw", "RGBA", 0, 1).convert("RGB")
     rgb.save(path, format="PNG", dpi=(DPI, DPI), compress_level=PNG_COMPRESS)
+
+
+#: Axis labels at fixed distances from the axes [in] (x label below, y label left of it): matplotlib
+#: otherwise measures every tick label of the axis to place them, at every draw.
+XLABEL_GAP, YLABEL_GAP = 0.27, 0.42
+
+
+def _fix_label_positions(fig) -> None:
+    """Place the bottom x labels and the left y labels of ``fig`` at :data:`XLABEL_GAP` and
+    :data:`YLABEL_GAP` from their axes (in axes fractions of the axes' size now)."""
+    w, h = fig.get_size_inches()
+    for ax in fig.axes:
+        pos = ax.get_position()
+        if ax.xaxis.get_label_position() == "bottom" and ax.get_xlabel():
+            ax.xaxis.set_label_coords(0.5, -XLABEL_GAP / max(pos.height * h, 1e-3))
+        if ax.yaxis.get_label_position() == "left" and ax.get_ylabel():
+            ax.yaxis.set_label_coords(-YLABEL_GAP / max(pos.width * w, 1e-3), 0.5)
+
+
+def log_minor_ticks(ax) -> None:
+    """Minor ticks of a log x axis at 2 and 5 of each decade only (eight per decade are as many
+    tick artists as the rest of the figure), unlabelled."""
+    from matplotlib.ticker import LogLocator, NullFormatter
+    ax.xaxis.set_minor_locator(LogLocator(base=10.0, subs=(2.0, 5.0)))
+    ax.xaxis.set_minor_formatter(NullFormatter())
 
 
 def _adjust(fig, l=0.6, r=0.1, b=0.5, t=0.3, wspace=0.3, hspace=0.5):
@@ -171,22 +200,49 @@ def figure_jobs(result) -> list[tuple]:
                      "correlated at its frequency). Right: their ratio against the linear plant with the "
                      "controller's hold, the figure the check judges; the band is the flag limit, the dotted "
                      "lines 0.5 f_h of each point.", None, fig_frequency_check, ()))
+    from .detail import fig_bode, fig_loci, fig_sensitivity, fig_steps
+    from .families import fig_family_bode, fig_family_locus, fig_family_steps
+    for c in result.controllers if result.loops else ():
+        lab, n = clabel(c), sum(1 for p in result.points if c in (result.loops.get(p.index) or {}))
+        key = (f"Colour: x_p (colour bar); line style: the load (legend); thick red outline, drawn on top: a "
+               f"point where {lab} fails the verdict.")
+        jobs.append((f"family_{_safe(c)}_bode", "families", f"Open-loop Bode at every grid point: {lab}",
+                     f"The loop L broken at the valve command at all {n} grid points. {key}", None,
+                     fig_family_bode, (c,)))
+        jobs.append((f"family_{_safe(c)}_locus", "families", f"Root loci at every grid point: {lab}",
+                     "Closed-loop poles as the loop gain is scaled by k (lines), the design k = 1 (markers: one "
+                     "shape per load); left the full view, right the view around the dominant poles, with "
+                     f"damping-ratio rays and natural-frequency circles [Hz]. {key.replace('line style', 'line style and marker')}",
+                     None, fig_family_locus, (c,)))
+        jobs.append((f"family_{_safe(c)}_steps", "families", f"Steps at every grid point: {lab}",
+                     "Left: the linear unit step of the local design at each point. Right: the first step "
+                     "scenario of the scheduled controller on the nonlinear plant at each point, as a fraction "
+                     "of the step, from the step on. Red dashed: the overshoot limit; green: the settling time "
+                     f"and the 2 % band after it. {key}", None, fig_family_steps, (c,)))
     for k, d in enumerate(result.details):
         if d.loops:
             jobs.append((f"point{d.index}_bode", "detail", f"Open-loop Bode, {d.label}",
-                         "Loop broken at the valve command. Circles: gain crossover with the phase margin as a "
-                         "bar to -180 deg; squares: phase crossover with the gain margin as a bar to 0 dB.",
-                         d.index, fig_bode, (k,)))
-            jobs.append((f"point{d.index}_loci", "detail", f"Root locus and pole-zero map, {d.label}",
-                         "Left: closed-loop poles as the loop gain is scaled by k (x: k = 0, squares: the design "
-                         "k = 1). Right: open-loop poles (x) and zeros (o) of the loop, closed-loop poles (dots).",
-                         d.index, fig_loci, (k,)))
+                         "Loop broken at the valve command. Circles: every gain crossover with its phase margin "
+                         "as a bar to -180 deg; squares: every phase crossover with its gain margin as a bar to "
+                         "0 dB; the labels are the crossings listed above.", d.index, fig_bode, (k,)))
+            jobs.append((f"point{d.index}_sensitivity", "detail", f"Sensitivity and closed loop, {d.label}",
+                         "|S| (solid) and |T| (dashed) of the loop broken at the valve command, with Ms at the "
+                         "peak of |S| (triangle); |T_ry| from the reference to the controlled signal (dotted) "
+                         "with the -3 dB bandwidth (diamond), the numbers of the table.", d.index,
+                         fig_sensitivity, (k,)))
+            jobs.append((f"point{d.index}_loci", "detail", f"Root locus, {d.label}",
+                         "Closed-loop poles as the loop gain is scaled by k (lines), open-loop poles (x) and "
+                         "zeros (o), the design's closed-loop poles (dots), on damping-ratio rays and "
+                         "natural-frequency circles [Hz]; left the full view, right the view around the "
+                         "dominant closed-loop poles.", d.index, fig_loci, (k,)))
         if d.traces or d.loops:
             jobs.append((f"point{d.index}_step", "detail", f"Closed-loop response, {d.label}",
-                         "Scheduled controller on the nonlinear plant (solid) against the linear prediction of "
-                         "the local design at this point (dashed; for a load step the linear response to the force "
-                         "step); right: valve command (and the supply pressure when the power unit is "
-                         "modelled).", d.index, fig_steps, (k,)))
+                         "Per scenario: the scheduled controller on the nonlinear plant (solid) against the linear "
+                         "prediction of the local design at this point (dashed; for a load step the linear "
+                         "response to the force step), every controller on one time window; red dashed: the "
+                         "overshoot limit, green: the settling time and the 2 % band after it; middle: the "
+                         "valve command; right: the chamber pressures (and the supply pressure when the power "
+                         "unit is modelled).", d.index, fig_steps, (k,)))
     return jobs
 
 
@@ -196,7 +252,8 @@ _JOB_RESULT = None
 def _draw(job, figdir) -> FigureRef:
     fid, section, title, caption, point, fn, args = job
     res = _JOB_RESULT
-    args = tuple(res.details[a] if fn in (fig_bode, fig_loci, fig_steps) else a for a in args)
+    if section == "detail":                # (detail jobs carry the detail point's position, not the point)
+        args = tuple(res.details[a] for a in args)
     fig = fn(res, *args)
     name = f"{fid}.png"
     _save_png(fig, Path(figdir) / name)
@@ -545,89 +602,6 @@ def loop_signal(result) -> str:
     return _controlled(result)
 
 
-# ---------------------------------------------------------------------------
-# detail points
-# ---------------------------------------------------------------------------
-def fig_bode(result, d):
-    fig, ((am,), (ap,)) = _figure("bode", 2, 1, 3.7, sharex=True)
-    for k, (c, L) in enumerate(d.loops.items()):
-        col = COLORS[k % 6]
-        am.semilogx(L.freq_hz, L.mag_db, color=col, label=clabel(c))
-        ap.semilogx(L.freq_hz, L.phase_deg, color=col, label=clabel(c))
-        if L.crossover_hz:
-            ph = np.interp(L.crossover_hz, L.freq_hz, L.phase_deg)
-            am.plot(L.crossover_hz, 0.0, "o", color=col, ms=5)
-            ap.plot([L.crossover_hz] * 2, [-180, ph], color=col, lw=2.2, alpha=0.8)
-            ap.plot(L.crossover_hz, ph, "o", color=col, ms=5,
-                    label=f"PM {L.phase_margin_deg:.0f} deg at {L.crossover_hz:.1f} Hz"
-                    if L.phase_margin_deg is not None else None)
-        if L.phase_crossover_hz:
-            mg = np.interp(L.phase_crossover_hz, L.freq_hz, L.mag_db)
-            am.plot([L.phase_crossover_hz] * 2, [mg, 0.0], color=col, lw=2.2, alpha=0.8)
-            am.plot(L.phase_crossover_hz, mg, "s", color=col, ms=5,
-                    label=f"GM {L.gain_margin_db:.1f} dB at {L.phase_crossover_hz:.1f} Hz"
-                    if L.gain_margin_db is not None else None)
-    am.axhline(0, color="k", lw=0.8)
-    ap.axhline(-180, color="k", lw=0.8)
-    mags = np.concatenate([L.mag_db for L in d.loops.values()])
-    am.set_ylim(max(np.nanmin(mags), -100) - 5, min(np.nanmax(mags), 80) + 5)
-    phs = np.concatenate([L.phase_deg for L in d.loops.values()])
-    ap.set_ylim(max(np.nanmin(phs), -450) - 10, min(np.nanmax(phs), 90) + 10)
-    ap.set_yticks(np.arange(-450, 91, 90))
-    ap.set_ylim(max(np.nanmin(phs), -450) - 10, min(np.nanmax(phs), 90) + 10)
-    am.set_ylabel("magnitude |L| [dB]")
-    ap.set_ylabel("phase [deg]")
-    ap.set_xlabel("frequency [Hz]")
-    am.legend(loc="lower left", ncol=2)
-    ap.legend(loc="lower left", ncol=2)
-    f_all = np.concatenate([L.freq_hz for L in d.loops.values()])
-    am.set_xlim(f_all.min(), f_all.max())
-    _adjust(fig, l=0.65, r=0.1, b=0.45, t=0.1, hspace=0.08)
-    return fig
-
-
-def fig_loci(result, d):
-    fig, ((ar, az),) = _figure("loci", 1, 2, 3.5)
-    lim_pts = []
-    for k, (c, L) in enumerate(d.loops.items()):
-        col = COLORS[k % 6]
-        R = L.rl_roots / (2 * np.pi)
-        for b in range(R.shape[1]):
-            ar.plot(R[:, b].real, R[:, b].imag, color=col, lw=1, label=clabel(c) if b == 0 else None)
-        i1 = int(np.argmin(np.abs(L.rl_gains - 1.0)))
-        ar.plot(R[i1].real, R[i1].imag, "s", color=col, ms=4)
-        ar.plot(R[0].real, R[0].imag, "x", color=col, ms=5)
-        pz = L.ol_poles / (2 * np.pi)
-        zz = L.ol_zeros / (2 * np.pi)
-        cl = L.cl_poles / (2 * np.pi)
-        az.plot(pz.real, pz.imag, "x", color=col, ms=7, mew=1.5, label=f"{clabel(c)} open-loop poles")
-        if zz.size:
-            az.plot(zz.real, zz.imag, "o", mfc="none", color=col, ms=7, label=f"{clabel(c)} zeros")
-        az.plot(cl.real, cl.imag, "o", color=col, ms=4, label=f"{clabel(c)} closed-loop poles")
-        lim_pts += [pz, cl, R[i1]]
-    pts = np.concatenate(lim_pts) if lim_pts else np.array([1 + 1j])
-    r = np.max(np.abs(pts[np.isfinite(pts)])) * 1.15 if pts.size else 1.0
-    for ax in (ar, az):
-        ax.axvline(0, color="k", lw=0.8)
-        ax.axhline(0, color="k", lw=0.5)
-        ax.set_xlim(-r, 0.25 * r)
-        ax.set_ylim(-r, r)
-        ax.set_xlabel("real part [Hz]  (s / 2 pi)")
-        ax.set_ylabel("imaginary part [Hz]")
-    ar.set_title("Root locus")
-    az.set_title("Pole-zero map")
-    # one legend below both plots: colour = controller, marker = meaning (no curve covered)
-    from matplotlib.lines import Line2D
-    handles = [Line2D([], [], color=COLORS[k % 6], lw=1.5, label=clabel(c)) for k, c in enumerate(d.loops)]
-    handles += [Line2D([], [], color="0.3", ls="none", marker="x", ms=6, mew=1.5, label="open-loop pole"),
-                Line2D([], [], color="0.3", ls="none", marker="o", mfc="none", ms=6, label="zero"),
-                Line2D([], [], color="0.3", ls="none", marker="o", ms=4, label="closed-loop pole"),
-                Line2D([], [], color="0.3", ls="none", marker="s", ms=4, label="root locus at k = 1")]
-    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=7, frameon=False)
-    _adjust(fig, l=0.65, r=0.1, b=1.0, t=0.3, wspace=0.3)
-    return fig
-
-
 def _tick_labels(values) -> list[str]:
     """Labels with as few decimals as keep neighbouring values apart (49.5, 50, 50.5 mm)."""
     v = np.asarray(values, float)
@@ -636,16 +610,6 @@ def _tick_labels(values) -> list[str]:
         if len(set(labels)) == len(labels):
             return labels
     return [f"{x:.4g}" for x in v]
-
-
-def _clip_to_nonlinear(ax, series) -> None:
-    """y-limits from the nonlinear runs and the reference: a diverging linear prediction must not
-    flatten the plot (it runs off the axes instead)."""
-    vals = np.concatenate([np.asarray(v, float)[np.isfinite(v)] for v in series]) if series else np.zeros(0)
-    if vals.size:
-        lo, hi = float(vals.min()), float(vals.max())
-        pad = 0.08 * (hi - lo) if hi > lo else max(abs(hi), 1e-3) * 0.1
-        ax.set_ylim(lo - pad, hi + pad)
 
 
 #: Controlled signal -> (scale to display, label) of the step figures; motors show the angle and speed.
@@ -659,77 +623,6 @@ def _signal_axis(result, signal: str):
     motor = bool(getattr(result, "is_motor", False))
     table = {**_SIGNAL_AXES, **(_MOTOR_AXES if motor else {})}
     return table.get(signal, (1.0, f"{signal} - start [SI]"))
-
-
-def fig_steps(result, d):
-    from matplotlib.ticker import ScalarFormatter
-    by_sc: dict[str, list] = {}
-    for tr in d.traces:
-        by_sc.setdefault(tr.label, []).append(tr)
-    if not by_sc:  # no nonlinear run: show the linear unit steps
-        fig, ((ax,),) = _figure("steps_linear", 1, 1, 2.6)
-        for k, (c, L) in enumerate(d.loops.items()):
-            ax.plot(L.step_t * 1e3, L.step_y, "--", color=COLORS[k % 6], label=f"{clabel(c)} linear")
-        ax.set_xlabel("time [ms]")
-        ax.set_ylabel("output / step size [-]")
-        ax.legend(loc="lower right")
-        _adjust(fig, l=0.65, r=0.1, b=0.45, t=0.15)
-        return fig
-    n = len(by_sc)
-    legend_h = 0.5
-    supply = any(getattr(tr, "p_S", None) is not None for tr in d.traces)
-    ncol = 3 if supply else 2
-    fig, axs = _figure("steps", n, ncol, 2.2 * n + 0.2 + legend_h)
-    for r, (lab, trs) in enumerate(by_sc.items()):
-        ax, au = axs[r][:2]
-        sig = getattr(trs[0], "signal", "x_p")
-        scale, ylab = _signal_axis(result, sig)
-
-        def series(tr):
-            y = tr.x_p if (sig == "x_p" or getattr(tr, "y", None) is None) else tr.y
-            return np.asarray(y, float)
-        for tr in trs:
-            k = result.controllers.index(tr.controller) if tr.controller in result.controllers else 0
-            col = COLORS[k % 6]
-            y = series(tr)
-            y0 = y[0]
-            ax.plot(tr.t * 1e3, (y - y0) * scale, color=col, label=f"{clabel(tr.controller)} nonlinear")
-            if tr.x_p_linear is not None:
-                ax.plot(tr.t * 1e3, (np.asarray(tr.x_p_linear) - y0) * scale, "--", color=col,
-                        label=f"{clabel(tr.controller)} linear")
-            au.plot(tr.t * 1e3, np.asarray(tr.u) * 100, color=col, label=clabel(tr.controller))
-            if supply and getattr(tr, "p_S", None) is not None:
-                axs[r][2].plot(tr.t * 1e3, np.asarray(tr.p_S) / 1e5, color=col, label=clabel(tr.controller))
-        y0 = series(trs[0])[0]
-        ref = None if trs[0].reference is None or trs[0].scenario == "load_step" else \
-            (np.asarray(trs[0].reference) - y0) * scale
-        if trs[0].scenario == "load_step" and trs[0].reference is not None:
-            ref = (np.asarray(trs[0].reference) - np.asarray(trs[0].reference)[0]) * scale
-        if ref is not None:
-            ax.plot(trs[0].t * 1e3, ref, ":", color="k", lw=1, label="reference")
-        _clip_to_nonlinear(ax, [(series(tr) - series(tr)[0]) * scale for tr in trs] + ([ref] if ref is not None
-                                                                                     else []))
-        ax.set_title(lab)
-        ax.set_xlabel("time [ms]")
-        ax.set_ylabel(ylab)
-        au.set_title("valve command")
-        au.set_xlabel("time [ms]")
-        au.set_ylabel("u_v [%]")
-        if supply:
-            axs[r][2].set_title("supply pressure")
-            axs[r][2].set_xlabel("time [ms]")
-            axs[r][2].set_ylabel("p_S [bar]")
-            fmt = ScalarFormatter(useOffset=False)       # (no "+2.2e2" offset; decimals as the ticks need)
-            axs[r][2].yaxis.set_major_formatter(fmt)
-    # one legend for the figure, below the plots, so that no curve is covered
-    seen: dict[str, Any] = {}
-    for a in axs[:, 0]:
-        for h, lb in zip(*a.get_legend_handles_labels()):
-            seen.setdefault(lb, h)
-    fig.legend(list(seen.values()), list(seen.keys()), loc="lower center", ncol=min(4, len(seen)), fontsize=7,
-               frameon=False)
-    _adjust(fig, l=0.65, r=0.1, b=0.45 + legend_h, t=0.3, wspace=0.45 if supply else 0.3, hspace=0.75)
-    return fig
 
 
 # ---------------------------------------------------------------------------

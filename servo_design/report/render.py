@@ -142,6 +142,7 @@ def build_context(result, figures) -> dict[str, Any]:
     for d in result.details:
         p = result.points[d.index]
         details.append({"index": d.index, "label": d.label, "figures": by_point.get(d.index, []),
+                        "reason": getattr(d, "reason", ""),
                         "designs": p.designs, "point": p, "load_text": load_text(p, motor),
                         "traces": [{"controller": t.controller, "label": t.label,
                                     "failures": [x.split(": ", 1)[-1] for x in
