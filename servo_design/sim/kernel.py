@@ -350,7 +350,7 @@ def new_workspace(n):
     factorization is the structured one of :func:`_lu6` (in F), 0 if the pivoted :func:`_lu`].
     """
     return (np.zeros((8, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros(n, dtype=np.int64),
-            np.array([-1.0, 0.0, 0.0]), np.zeros(14))
+            np.array([-1.0, 0.0, 0.0, 0.0]), np.zeros(14))
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -414,6 +414,11 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
         if t + 1.05 * h >= t1:
             h = t1 - t
             last = True
+        else:
+            # equal steps to the sample instant: the same count as h, then a remainder, but no short
+            # remainder step, and (same h) the factorization of W is kept between them
+            m = np.ceil((t1 - t) / h - 0.05)
+            h = (t1 - t) / m
         ok = True
         if st[0] < 0.0 or st[0] >= jac_max_age:
             if core or cols.shape[0] == 0:
@@ -479,12 +484,16 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
             st[0] += 1.0
             # (0.8 / cbrt(err) >= 5 for err <= 0.16^3: the cube root only where it sets the factor)
             fac = 5.0 if err <= 0.004096 else min(5.0, 0.8 / np.cbrt(err))
+            if st[3] != 0.0 and fac > 1.0:
+                fac = 1.0
+            st[3] = 0.0
             h = h * fac
             if last:
                 # a step shortened to hit the sample instant says nothing against the longer proposal
                 h = max(h, h_try)
         else:
             stats[1] += 1
+            st[3] = 1.0
             if st[0] > 0.0:              # a rejected step gets a fresh Jacobian (one evaluated at this x,
                 st[0] = -1.0             # age 0, is that already: x, u and f are those of its evaluation)
             fac = 0.2 if not err < 64.0 else max(0.2, 0.8 / np.cbrt(err))     # (0.8 / cbrt(64) = 0.2)
