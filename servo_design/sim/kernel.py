@@ -21,6 +21,7 @@ from numba.extending import intrinsic
 
 from ..plant import (A_A, A_B, JAC_INDEX, K_V, N_THETA, SCALE0, W_V, environment_force, extended_rhs,
                      plant_derivatives, plant_jacobian_entries)
+from .core_plant import N_AUX, core_jac, core_rhs
 
 _JR = np.array([i for i, _ in JAC_INDEX], dtype=np.int64)
 _JC = np.array([j for _, j in JAC_INDEX], dtype=np.int64)
@@ -79,6 +80,18 @@ def _rhs_rows(V, rin, rout, u, f, th):
         extended_rhs(V[rin], u, f, th, V[rout])
         return
     d = plant_derivatives(V[rin, 0], V[rin, 1], V[rin, 2], V[rin, 3], V[rin, 4], V[rin, 5], u, f, th)
+    V[rout, 0] = d[0]
+    V[rout, 1] = d[1]
+    V[rout, 2] = d[2]
+    V[rout, 3] = d[3]
+    V[rout, 4] = d[4]
+    V[rout, 5] = d[5]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _core_rows(V, rin, rout, u, f, th, aux, a):
+    """V[rout] = f(V[rin], u) of the six-state plant, its terms kept in aux[a] (:mod:`.core_plant`)."""
+    d = core_rhs(V[rin, 0], V[rin, 1], V[rin, 2], V[rin, 3], V[rin, 4], V[rin, 5], u, f, th, aux[a])
     V[rout, 0] = d[0]
     V[rout, 1] = d[1]
     V[rout, 2] = d[2]
@@ -345,12 +358,15 @@ def _solve6(W, F, B, row):
 def new_workspace(n):
     """Work arrays of :func:`integrate_interval` for ``n`` states.
 
-    (vectors (8, n), J, W (n, n), pivots, state, F (14,)) with state = [age of J in
-    accepted steps (-1: none), step size of the current factorization of W, 1 if that
-    factorization is the structured one of :func:`_lu6` (in F), 0 if the pivoted :func:`_lu`].
+    (vectors (8, n), J, W (n, n), pivots, state, F (14,), aux (3, N_AUX)) with state = [age of J
+    in accepted steps (-1: none), step size of the current factorization of W, 1 if that
+    factorization is the structured one of :func:`_lu6` (in F), 0 if the pivoted :func:`_lu`,
+    1 if the last step was rejected, the row of aux that holds the terms of f(x)]. aux: terms of
+    the six-state plant's right-hand sides (:func:`.core_plant.core_rhs`): at x (row state[4]),
+    at the last stage (the other of rows 0, 1), at the middle stage (row 2, not used).
     """
     return (np.zeros((8, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros(n, dtype=np.int64),
-            np.array([-1.0, 0.0, 0.0, 0.0]), np.zeros(14))
+            np.array([-1.0, 0.0, 0.0, 0.0, 0.0]), np.zeros(14), np.zeros((3, N_AUX)))
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -396,12 +412,18 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
         Time reached [s].
     """
     n = x.shape[0]
-    V, J, W, piv, st, F = ws
-    core = n == 6 and th.shape[0] <= N_THETA      # the six-state plant: structured W (_lu6)
+    V, J, W, piv, st, F, aux = ws
+    # the six-state plant: structured W (_lu6), Jacobian from the terms of f(x) (core_plant)
+    core = n == 6 and th.shape[0] <= N_THETA
     # rows of V: F0, F1, F2, k1, k2, k3, y1, yn (2-D indexing: no array views in the hot loop)
     t = t0
     if not f0_valid:
-        rhs_into(x, u, f, th, V[0])
+        if core:
+            for i in range(n):
+                V[6, i] = x[i]
+            _core_rows(V, 6, 0, u, f, th, aux, int(st[4]))
+        else:
+            rhs_into(x, u, f, th, V[0])
         stats[2] += 1
     hmin = 16.0 * 2.2e-16 * max(abs(t1), 1e-3)
     while t < t1:
@@ -421,7 +443,9 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
             h = (t1 - t) / m
         ok = True
         if st[0] < 0.0 or st[0] >= jac_max_age:
-            if core or cols.shape[0] == 0:
+            if core:
+                core_jac(x[0], x[1], x[2], x[3], x[4], x[5], f, th, aux[int(st[4])], J)
+            elif cols.shape[0] == 0:
                 jac_into(x, u, f, th, J)
             else:
                 _jac_grouped(x, u, f, th, J, grp, cols)
@@ -451,7 +475,10 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
                 _solve(W, piv, V, 3)
             for i in range(n):
                 V[6, i] = x[i] + 0.5 * h * V[3, i]
-            _rhs_rows(V, 6, 1, u, f, th)
+            if core:
+                _core_rows(V, 6, 1, u, f, th, aux, 2)
+            else:
+                _rhs_rows(V, 6, 1, u, f, th)
             for i in range(n):
                 V[4, i] = V[1, i] - V[3, i]
             if st[2] == 1.0:
@@ -461,7 +488,10 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
             for i in range(n):
                 V[4, i] += V[3, i]
                 V[7, i] = x[i] + h * V[4, i]
-            _rhs_rows(V, 7, 2, u, f, th)
+            if core:
+                _core_rows(V, 7, 2, u, f, th, aux, 1 - int(st[4]))
+            else:
+                _rhs_rows(V, 7, 2, u, f, th)
             for i in range(n):
                 V[5, i] = V[2, i] - _E32 * (V[4, i] - V[1, i]) - 2.0 * (V[3, i] - V[0, i])
             if st[2] == 1.0:
@@ -482,6 +512,7 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
                 x[i] = V[7, i]
                 V[0, i] = V[2, i]
             st[0] += 1.0
+            st[4] = 1.0 - st[4]          # the terms of the last stage are those of f(x) now
             # (0.8 / cbrt(err) >= 5 for err <= 0.16^3: the cube root only where it sets the factor)
             fac = 5.0 if err <= 0.004096 else min(5.0, 0.8 / np.cbrt(err))
             if st[3] != 0.0 and fac > 1.0:
@@ -646,18 +677,19 @@ def run_closed_loop(th, x0, t, r, rdot, fext, z0, S, axes, axis_off, strides, sc
     """
     x = x0.copy()
     z = z0.copy()
-    V, J, W, piv, st, F = new_workspace(x.shape[0])
+    V, J, W, piv, st, F, aux = new_workspace(x.shape[0])
     return _sampled_loop(th, x, t, r, rdot, fext, z, S, axes, axis_off, strides, sched_idx, in_idx,
                          u_off, u_lim, aw, gain, noise, quant, rtol, atol, h0, max_steps, jac_max_age,
                          X, U_cmd, U_sat, stats, sched_a, grp, cols, ext, np.empty(N_SIGNALS), np.empty(S.shape[1:]),
                          np.zeros(sched_idx.shape[0], dtype=np.int64), np.zeros(sched_idx.shape[0]),
-                         np.zeros(z.shape[0]), np.zeros(1), V, J, W, piv, st, F)
+                         np.zeros(z.shape[0]), np.zeros(1), V, J, W, piv, st, F, aux)
 
 
 @njit(cache=True, error_model="numpy")
 def _sampled_loop(th, x, t, r, rdot, fext, z, S, axes, axis_off, strides, sched_idx, in_idx,
                   u_off, u_lim, aw, gain, noise, quant, rtol, atol, h0, max_steps, jac_max_age,
-                  X, U_cmd, U_sat, stats, sched_a, grp, cols, ext, meas, M, ipos, tpos, zn, pf, V, J, W, piv, st, F):
+                  X, U_cmd, U_sat, stats, sched_a, grp, cols, ext, meas, M, ipos, tpos, zn, pf, V, J, W, piv, st, F,
+                  aux):
     """The loop of :func:`run_closed_loop`, on borrowed views of its arrays (x, z and the work
     arrays, which it owns, included): every owner is a parameter, alive for the whole call."""
     th, x, t, r, rdot, fext, z = (_borrowed(th), _borrowed(x), _borrowed(t), _borrowed(r), _borrowed(rdot),
@@ -668,7 +700,7 @@ def _sampled_loop(th, x, t, r, rdot, fext, z, S, axes, axis_off, strides, sched_
     U_sat, stats, grp, cols, ext = _borrowed(U_sat), _borrowed(stats), _borrowed(grp), _borrowed(cols), _borrowed(ext)
     meas, M, ipos, tpos, zn, pf = (_borrowed(meas), _borrowed(M), _borrowed(ipos), _borrowed(tpos), _borrowed(zn),
                                    _borrowed(pf))
-    ws = (_borrowed(V), _borrowed(J), _borrowed(W), _borrowed(piv), _borrowed(st), _borrowed(F))
+    ws = (_borrowed(V), _borrowed(J), _borrowed(W), _borrowed(piv), _borrowed(st), _borrowed(F), _borrowed(aux))
     n = t.shape[0]
     alpha = th[A_B] / th[A_A]
     h = h0
@@ -744,12 +776,12 @@ def _source_fingerprint(paths) -> str:
 def _dependency_sources():
     from pathlib import Path
     pkg = Path(__file__).resolve().parents[1]
-    return [pkg / "plant.py", *sorted((pkg / "physics").glob("*.py"))]
+    return [pkg / "plant.py", pkg / "sim" / "core_plant.py", *sorted((pkg / "physics").glob("*.py"))]
 
 
 def _key_caches_on_dependencies() -> str:
     fp = _source_fingerprint(_dependency_sources())
-    for fn in (rhs_into, _rhs_rows, jac_into, _jac_forward, _jac_grouped, _lu, _solve, _lu6, _solve6, new_workspace,
+    for fn in (rhs_into, _rhs_rows, _core_rows, jac_into, _jac_forward, _jac_grouped, _lu, _solve, _lu6, _solve6, new_workspace,
                integrate_interval, measure,
                _axis_position, controller_step, _controller_step, filter_scheduling, run_closed_loop,
                _sampled_loop, trace_extremes):
