@@ -31,6 +31,61 @@ def test_kernel_rhs_and_jacobian_match_the_plant():
         np.testing.assert_allclose(J, plant.jacobians(x, [u, f])[0], rtol=1e-12, atol=1e-12)
 
 
+def _close(a, b, rtol, atol_rows, what):
+    """|a - b| <= rtol |b| + atol_rows * (largest |b| of each row), with the worst entry in the message."""
+    bad = np.abs(a - b) - (rtol * np.abs(b) + atol_rows * np.abs(b).max(axis=1, keepdims=True))
+    i, j = np.unravel_index(np.argmax(bad), bad.shape)
+    assert bad[i, j] <= 0.0, f"{what}: entry {(int(i), int(j))}: {a[i, j]!r} vs {b[i, j]!r}"
+
+
+def _core_variants():
+    from servo_design.components import Environment, Fluid, Motor, Valve
+    plants = {m: HydraulicServoPlant(fluid=Fluid(bulk_modulus_model=m)) for m in ("constant", "lee", "hoffmann",
+                                                                                   "eggerth", "air")}
+    plants["hysteresis, lap"] = HydraulicServoPlant(valve=Valve(hysteresis=0.02, lap=0.03))
+    plants["environment"] = HydraulicServoPlant(environment=Environment(stiffness=2e6, damping=1e3, position=0.2))
+    plants["motor"] = HydraulicServoPlant(motor=Motor(displacement=20e-6, inertia=0.05, viscous_torque=0.05))
+    return plants
+
+
+@pytest.mark.parametrize("name", list(_core_variants()))
+def test_core_plant_matches_the_plant_and_its_differences(name):
+    """The integrator's six-state evaluator (sim.core_plant: right-hand side keeping its terms,
+    Jacobian from them) against the numpy plant (plant.rhs, plant.jacobians) over states that
+    include the end stops, a clipped spool and the cavitation band, and its Jacobian against
+    central differences of its own right-hand side.
+
+    Budget: ~2 s with the numba cache (one compile of the evaluator, ~20 s, on a cold cache)."""
+    from servo_design.sim.core_plant import evaluate
+    plant = _core_variants()[name]
+    th = plant.theta
+    rng = np.random.default_rng(4)
+    span = plant.stroke if not plant.is_motor else 3.0
+    for trial in range(60):
+        x = np.array([rng.uniform(-0.02, 1.02) * span, rng.normal(0, 0.2), rng.uniform(-1.2e5, 3.2e7),
+                      rng.uniform(-1.2e5, 3.2e7), rng.uniform(-1.3, 1.3), rng.normal(0, 50)])
+        u, f = rng.uniform(-1, 1), rng.normal(0, 1e4)
+        J = np.zeros((6, 6))
+        d = evaluate(x, u, f, th, J)
+        np.testing.assert_allclose(d, plant.rhs(x, [u, f]), rtol=1e-13, atol=1e-300)
+        Jp = plant.jacobians(x, [u, f])[0]
+        _close(J, Jp, 1e-12, 1e-12, f"Jacobian at {x!r}")
+        if trial % 6 == 0:        # away from kinks: central differences, steps 1e-6 of each state's scale
+            x[0] = rng.uniform(0.1, 0.9) * span
+            x[4] = rng.uniform(-0.5, 0.5)
+            x[2:4] = rng.uniform(2e6, 2e7, 2)
+            J = np.zeros((6, 6))
+            evaluate(x, u, f, th, J)
+            sc = np.array([span, 0.1, 1e7, 1e7, 1.0, 100.0]) * 1e-6
+            Jfd = np.empty((6, 6))
+            for j in range(6):
+                e = np.zeros(6)
+                e[j] = sc[j]
+                Jfd[:, j] = (evaluate(x + e, u, f, th, np.zeros((6, 6)))
+                             - evaluate(x - e, u, f, th, np.zeros((6, 6)))) / (2 * sc[j])
+            _close(J, Jfd, 1e-5, 1e-6, f"Jacobian vs differences at {x!r}")
+
+
 def _scheduled_controller(rng, nz=2, grid=(3, 4)):
     nw = 3
     ax = (np.array([0.0, 0.2, 0.5]), np.array([-1e7, 0.0, 5e6, 1e7]))

@@ -206,3 +206,13 @@ def core_jac(x_p, v_p, p_A, p_B, x_v, v_v, f_ext, th, aux, J):
     J[4, 5] = 1.0
     J[5, 4] = -w * w
     J[5, 5] = (-w * w * th[F_HS] * smooth_sign_d(v_v, th[W_HS]) if th[F_HS] != 0.0 else 0.0) - 2.0 * th[D_V] * w
+
+
+@njit(cache=True, error_model="numpy")
+def evaluate(x, u_v, f_ext, th, J):
+    """f(x, u) and J = df/dx (filled into ``J`` (6, 6), which must start zero) as the integrator
+    computes them, for checks against the plant (tests/test_simulate_parts.py)."""
+    aux = np.zeros(N_AUX)
+    d = core_rhs(x[0], x[1], x[2], x[3], x[4], x[5], u_v, f_ext, th, aux)
+    core_jac(x[0], x[1], x[2], x[3], x[4], x[5], f_ext, th, aux, J)
+    return np.array(d)

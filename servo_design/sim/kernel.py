@@ -781,7 +781,8 @@ def _dependency_sources():
 
 def _key_caches_on_dependencies() -> str:
     fp = _source_fingerprint(_dependency_sources())
-    for fn in (rhs_into, _rhs_rows, _core_rows, jac_into, _jac_forward, _jac_grouped, _lu, _solve, _lu6, _solve6, new_workspace,
+    from . import core_plant as _cp
+    for fn in (_cp._root, _cp._modulus, _cp.core_rhs, _cp._slope, _cp._root_d, _cp.core_jac, _cp.evaluate, rhs_into, _rhs_rows, _core_rows, jac_into, _jac_forward, _jac_grouped, _lu, _solve, _lu6, _solve6, new_workspace,
                integrate_interval, measure,
                _axis_position, controller_step, _controller_step, filter_scheduling, run_closed_loop,
                _sampled_loop, trace_extremes):
