@@ -236,8 +236,9 @@ def simulate(plant: HydraulicServoPlant, controller: DiscreteController, scenari
         ``"rosenbrock"`` only: accepted steps between Jacobian evaluations (1: every
         step, the ode23s scheme; larger: the same formula as a W-method, second order
         for any matrix; the Jacobian is refreshed after any rejected step and any
-        change of the external force). Default 3: ~20 % faster, and against
-        tight references as accurate as 1 (benchmarks/simulate_closed_loop.py).
+        change of the external force). Default 3: faster than 1 (the benchmark
+        benchmarks/simulate_closed_loop.py prints both), and against tight references
+        as accurate.
 
     Returns
     -------

@@ -6,8 +6,11 @@ side it already has (the last stage of the accepted step, FSAL). :func:`plant.pl
 recomputes from scratch everything that evaluation computed: the four orifice roots, the edge
 openings, the bulk moduli (a logarithm each for Lee's model), the friction's tanh and exp. Here
 :func:`core_rhs` stores those terms in a small array (``aux``) as it goes, and :func:`core_jac`
-forms df/dx from them with a few multiplications: about a third of the cost of a fresh
-Jacobian.
+forms df/dx from them with a few multiplications and divisions. Measured on the default plant
+(compiled, one core): 0.06 us for the Jacobian against 0.25 us for plant_jacobian_entries, and
+0.11 us for the right-hand side against 0.18 us for plant_derivatives (the same terms in one
+straight function, the chamber volumes once instead of twice; where the rest of the difference
+comes from in the compiled code was not isolated).
 
 The equations are those of :mod:`servo_design.plant` (:func:`~servo_design.plant.plant_derivatives`,
 :func:`~servo_design.plant.plant_jacobian_entries`), term for term in the same order, so the right-hand
