@@ -146,11 +146,16 @@ def _jac_grouped(x, u, f, th, J, grp, cols):
     on (-1: none). The steps are those of :func:`_jac_forward`: where the pattern holds, the
     same differences (up to rounding), from ``1 + n_groups`` right-hand sides instead of ``1 + n``.
     """
-    n = x.shape[0]
-    f0 = np.empty(n)
-    f1 = np.empty(n)
-    xw = x.copy()
+    f0 = np.empty(x.shape[0])
     extended_rhs(x, u, f, th, f0)
+    _jac_grouped_at(x, f0, u, f, th, J, grp, cols, np.empty(x.shape[0]), x.copy())
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _jac_grouped_at(x, f0, u, f, th, J, grp, cols, f1, xw):
+    """:func:`_jac_grouped` given f0 = f(x, u, f) (the integrator's FSAL value) and work arrays
+    f1 (n,) and xw (n,) = x."""
+    n = x.shape[0]
     J[:, :] = 0.0
     for g in range(cols.shape[0]):
         for j in range(n):
@@ -448,7 +453,9 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
             elif cols.shape[0] == 0:
                 jac_into(x, u, f, th, J)
             else:
-                _jac_grouped(x, u, f, th, J, grp, cols)
+                for i in range(n):          # (rows 1.. of V are free before the first stage)
+                    V[6, i] = x[i]
+                _jac_grouped_at(x, V[0], u, f, th, J, grp, cols, V[1], V[6])
             st[0] = 0.0
             st[1] = 0.0
         if abs(h - st[1]) > 1e-9 * h:    # (sample intervals differ by rounding: keep their LU)
@@ -782,8 +789,9 @@ def _dependency_sources():
 def _key_caches_on_dependencies() -> str:
     fp = _source_fingerprint(_dependency_sources())
     from . import core_plant as _cp
-    for fn in (_cp._root, _cp._modulus, _cp.core_rhs, _cp._slope, _cp._root_d, _cp.core_jac, _cp.evaluate, rhs_into, _rhs_rows, _core_rows, jac_into, _jac_forward, _jac_grouped, _lu, _solve, _lu6, _solve6, new_workspace,
-               integrate_interval, measure,
+    for fn in (_cp._root, _cp._modulus, _cp.core_rhs, _cp._slope, _cp._root_d, _cp.core_jac, _cp.evaluate,
+               rhs_into, _rhs_rows, _core_rows, jac_into, _jac_forward, _jac_grouped, _jac_grouped_at, _lu, _solve,
+               _lu6, _solve6, new_workspace, integrate_interval, measure,
                _axis_position, controller_step, _controller_step, filter_scheduling, run_closed_loop,
                _sampled_loop, trace_extremes):
         cache = getattr(fn, "_cache", None)
