@@ -21,6 +21,8 @@ from numba.extending import intrinsic
 
 from ..plant import (A_A, A_B, JAC_INDEX, K_V, N_THETA, SCALE0, W_V, environment_force, extended_rhs,
                      plant_derivatives, plant_jacobian_entries)
+from .core_plant import N_AUX, core_jac, core_rhs
+from .linalg import _lu, _lu6, _solve, _solve6
 
 _JR = np.array([i for i, _ in JAC_INDEX], dtype=np.int64)
 _JC = np.array([j for _, j in JAC_INDEX], dtype=np.int64)
@@ -87,6 +89,18 @@ def _rhs_rows(V, rin, rout, u, f, th):
     V[rout, 5] = d[5]
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _core_rows(V, rin, rout, u, f, th, aux, a):
+    """V[rout] = f(V[rin], u) of the six-state plant, its terms kept in aux[a] (:mod:`.core_plant`)."""
+    d = core_rhs(V[rin, 0], V[rin, 1], V[rin, 2], V[rin, 3], V[rin, 4], V[rin, 5], u, f, th, aux[a])
+    V[rout, 0] = d[0]
+    V[rout, 1] = d[1]
+    V[rout, 2] = d[2]
+    V[rout, 3] = d[3]
+    V[rout, 4] = d[4]
+    V[rout, 5] = d[5]
+
+
 @njit(cache=True, error_model="numpy")
 def jac_into(x, u, f, th, J):
     """J = df/dx of the plant: analytic entries (six states) or forward differences (extended).
@@ -133,11 +147,16 @@ def _jac_grouped(x, u, f, th, J, grp, cols):
     on (-1: none). The steps are those of :func:`_jac_forward`: where the pattern holds, the
     same differences (up to rounding), from ``1 + n_groups`` right-hand sides instead of ``1 + n``.
     """
-    n = x.shape[0]
-    f0 = np.empty(n)
-    f1 = np.empty(n)
-    xw = x.copy()
+    f0 = np.empty(x.shape[0])
     extended_rhs(x, u, f, th, f0)
+    _jac_grouped_at(x, f0, u, f, th, J, grp, cols, np.empty(x.shape[0]), x.copy())
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _jac_grouped_at(x, f0, u, f, th, J, grp, cols, f1, xw):
+    """:func:`_jac_grouped` given f0 = f(x, u, f) (the integrator's FSAL value) and work arrays
+    f1 (n,) and xw (n,) = x."""
+    n = x.shape[0]
     J[:, :] = 0.0
     for g in range(cols.shape[0]):
         for j in range(n):
@@ -192,165 +211,18 @@ def jacobian_groups(x, u, f, th, probes=4, seed=0):
 
 
 @njit(cache=True, error_model="numpy")
-def _lu(W, piv):
-    """In-place LU factorization with partial pivoting; False if singular."""
-    n = W.shape[0]
-    for k in range(n):
-        p = k
-        big = abs(W[k, k])
-        for i in range(k + 1, n):
-            if abs(W[i, k]) > big:
-                big = abs(W[i, k])
-                p = i
-        if big == 0.0 or not np.isfinite(big):
-            return False
-        piv[k] = p
-        if p != k:
-            for j in range(n):
-                tmp = W[k, j]
-                W[k, j] = W[p, j]
-                W[p, j] = tmp
-        inv = 1.0 / W[k, k]
-        for i in range(k + 1, n):
-            W[i, k] *= inv
-            lik = W[i, k]
-            if lik != 0.0:
-                for j in range(k + 1, n):
-                    W[i, j] -= lik * W[k, j]
-    return True
-
-
-@njit(cache=True, error_model="numpy")
-def _solve(W, piv, B, row):
-    """Solve (LU) x = B[row] in place (B[row] overwritten by x)."""
-    n = W.shape[0]
-    for k in range(n):
-        p = piv[k]
-        if p != k:
-            tmp = B[row, k]
-            B[row, k] = B[row, p]
-            B[row, p] = tmp
-    for i in range(1, n):
-        s = B[row, i]
-        for j in range(i):
-            s -= W[i, j] * B[row, j]
-        B[row, i] = s
-    for i in range(n - 1, -1, -1):
-        s = B[row, i]
-        for j in range(i + 1, n):
-            s -= W[i, j] * B[row, j]
-        B[row, i] = s / W[i, i]
-
-
-# --- the six-state plant: a structured factorization of W = I - h d J --------------------------
-# J has the pattern of JAC_INDEX: rows 0..3 (x_p, v_p, p_A, p_B) couple among themselves and to
-# x_v (column 4) only; the spool rows 4, 5 depend on x_v, v_v alone. W is block upper triangular,
-# [[H, C], [0, S]] with H 4x4 (H[0, 2] = H[0, 3] = 0) and S 2x2, so W y = b is solved as
-# S y_s = b_s, then H y_h = b_h - C y_s. Both blocks are eliminated without pivoting: W is the
-# identity plus h d times the plant operator, whose pivots (dimensionless) stay near 1 or above for
-# the steps the error control takes; a pivot below PIVOT_MIN (or not finite) hands the matrix to
-# the general pivoted _lu instead.
-PIVOT_MIN = 1e-2
-_CORE_PATTERN = {(0, 1), (1, 0), (1, 1), (1, 2), (1, 3), (2, 0), (2, 1), (2, 2), (2, 3), (2, 4),
-                 (3, 0), (3, 1), (3, 2), (3, 3), (3, 4), (4, 5), (5, 4), (5, 5)}
-if not {(int(i), int(j)) for i, j in zip(_JR[:18], _JC[:18])} <= _CORE_PATTERN:
-    raise RuntimeError("sim.kernel: plant_jacobian_entries left the sparsity pattern _lu6 assumes, expected "
-                       "entries within _CORE_PATTERN (update _lu6/_solve6)")
-
-
-@njit(cache=True, error_model="numpy")
-def _lu6(W, F):
-    """Structured factorization of the six-state W (see above) into F (14,); True if usable.
-
-    W is left unchanged. F holds H = L U with L unit lower (l10, l20, l30, l21, l31, l32), the
-    reciprocal pivots of U (1/u00, 1/u11, 1/u22, 1/u33) and u23 (U's other off-diagonal entries
-    are W's: w01, w12, w13); and S = [[1, 0], [l54, 1]] [[w44, w45], [0, u55]] (l54, 1/u55, 1/w44).
-    """
-    w00 = W[0, 0]
-    w44 = W[4, 4]
-    if not (abs(w00) >= PIVOT_MIN and abs(w44) >= PIVOT_MIN):
-        return False
-    # spool block
-    l54 = W[5, 4] / w44
-    u55 = W[5, 5] - l54 * W[4, 5]
-    # hydraulic block: column 0 (row 0 is [w00, w01, 0, 0])
-    w01 = W[0, 1]
-    l10 = W[1, 0] / w00
-    l20 = W[2, 0] / w00
-    l30 = W[3, 0] / w00
-    u11 = W[1, 1] - l10 * w01
-    a21 = W[2, 1] - l20 * w01
-    a31 = W[3, 1] - l30 * w01
-    if not (abs(u55) >= PIVOT_MIN and abs(u11) >= PIVOT_MIN):
-        return False
-    # column 1
-    l21 = a21 / u11
-    l31 = a31 / u11
-    u12 = W[1, 2]
-    u13 = W[1, 3]
-    u22 = W[2, 2] - l21 * u12
-    u23 = W[2, 3] - l21 * u13
-    a32 = W[3, 2] - l31 * u12
-    a33 = W[3, 3] - l31 * u13
-    if not abs(u22) >= PIVOT_MIN:
-        return False
-    # column 2
-    l32 = a32 / u22
-    u33 = a33 - l32 * u23
-    if not abs(u33) >= PIVOT_MIN:
-        return False
-    F[0] = l10
-    F[1] = l20
-    F[2] = l30
-    F[3] = l21
-    F[4] = l31
-    F[5] = l32
-    F[6] = 1.0 / w00
-    F[7] = 1.0 / u11
-    F[8] = 1.0 / u22
-    F[9] = 1.0 / u33
-    F[10] = l54
-    F[11] = 1.0 / u55
-    F[12] = 1.0 / w44
-    F[13] = u23
-    return True
-
-
-@njit(cache=True, error_model="numpy")
-def _solve6(W, F, B, row):
-    """Solve W x = B[row] in place with the factors of :func:`_lu6`."""
-    b0 = B[row, 0]
-    b1 = B[row, 1]
-    b4 = B[row, 4]
-    y5 = (B[row, 5] - F[10] * b4) * F[11]
-    y4 = (b4 - W[4, 5] * y5) * F[12]
-    c2 = B[row, 2] - W[2, 4] * y4
-    c3 = B[row, 3] - W[3, 4] * y4
-    z1 = b1 - F[0] * b0
-    z2 = c2 - F[1] * b0 - F[3] * z1
-    z3 = c3 - F[2] * b0 - F[4] * z1 - F[5] * z2
-    y3 = z3 * F[9]
-    y2 = (z2 - F[13] * y3) * F[8]
-    y1 = (z1 - W[1, 2] * y2 - W[1, 3] * y3) * F[7]
-    y0 = (b0 - W[0, 1] * y1) * F[6]
-    B[row, 0] = y0
-    B[row, 1] = y1
-    B[row, 2] = y2
-    B[row, 3] = y3
-    B[row, 4] = y4
-    B[row, 5] = y5
-
-
-@njit(cache=True, error_model="numpy")
 def new_workspace(n):
     """Work arrays of :func:`integrate_interval` for ``n`` states.
 
-    (vectors (8, n), J, W (n, n), pivots, state, F (14,)) with state = [age of J in
-    accepted steps (-1: none), step size of the current factorization of W, 1 if that
-    factorization is the structured one of :func:`_lu6` (in F), 0 if the pivoted :func:`_lu`].
+    (vectors (8, n), J, W (n, n), pivots, state, F (14,), aux (3, N_AUX)) with state = [age of J
+    in accepted steps (-1: none), step size of the current factorization of W, 1 if that
+    factorization is the structured one of :func:`_lu6` (in F), 0 if the pivoted :func:`_lu`,
+    1 if the last step was rejected, the row of aux that holds the terms of f(x)]. aux: terms of
+    the six-state plant's right-hand sides (:func:`.core_plant.core_rhs`): at x (row state[4]),
+    at the last stage (the other of rows 0, 1), at the middle stage (row 2, not used).
     """
     return (np.zeros((8, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros(n, dtype=np.int64),
-            np.array([-1.0, 0.0, 0.0]), np.zeros(14))
+            np.array([-1.0, 0.0, 0.0, 0.0, 0.0]), np.zeros(14), np.zeros((3, N_AUX)))
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -396,12 +268,18 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
         Time reached [s].
     """
     n = x.shape[0]
-    V, J, W, piv, st, F = ws
-    core = n == 6 and th.shape[0] <= N_THETA      # the six-state plant: structured W (_lu6)
+    V, J, W, piv, st, F, aux = ws
+    # the six-state plant: structured W (_lu6), Jacobian from the terms of f(x) (core_plant)
+    core = n == 6 and th.shape[0] <= N_THETA
     # rows of V: F0, F1, F2, k1, k2, k3, y1, yn (2-D indexing: no array views in the hot loop)
     t = t0
     if not f0_valid:
-        rhs_into(x, u, f, th, V[0])
+        if core:
+            for i in range(n):
+                V[6, i] = x[i]
+            _core_rows(V, 6, 0, u, f, th, aux, int(st[4]))
+        else:
+            rhs_into(x, u, f, th, V[0])
         stats[2] += 1
     hmin = 16.0 * 2.2e-16 * max(abs(t1), 1e-3)
     while t < t1:
@@ -414,12 +292,21 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
         if t + 1.05 * h >= t1:
             h = t1 - t
             last = True
+        else:
+            # equal steps to the sample instant: the same count as h, then a remainder, but no short
+            # remainder step, and (same h) the factorization of W is kept between them
+            m = np.ceil((t1 - t) / h - 0.05)
+            h = (t1 - t) / m
         ok = True
         if st[0] < 0.0 or st[0] >= jac_max_age:
-            if core or cols.shape[0] == 0:
+            if core:
+                core_jac(x[0], x[1], x[2], x[3], x[4], x[5], f, th, aux[int(st[4])], J)
+            elif cols.shape[0] == 0:
                 jac_into(x, u, f, th, J)
             else:
-                _jac_grouped(x, u, f, th, J, grp, cols)
+                for i in range(n):          # (rows 1.. of V are free before the first stage)
+                    V[6, i] = x[i]
+                _jac_grouped_at(x, V[0], u, f, th, J, grp, cols, V[1], V[6])
             st[0] = 0.0
             st[1] = 0.0
         if abs(h - st[1]) > 1e-9 * h:    # (sample intervals differ by rounding: keep their LU)
@@ -446,7 +333,10 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
                 _solve(W, piv, V, 3)
             for i in range(n):
                 V[6, i] = x[i] + 0.5 * h * V[3, i]
-            _rhs_rows(V, 6, 1, u, f, th)
+            if core:
+                _core_rows(V, 6, 1, u, f, th, aux, 2)
+            else:
+                _rhs_rows(V, 6, 1, u, f, th)
             for i in range(n):
                 V[4, i] = V[1, i] - V[3, i]
             if st[2] == 1.0:
@@ -456,7 +346,10 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
             for i in range(n):
                 V[4, i] += V[3, i]
                 V[7, i] = x[i] + h * V[4, i]
-            _rhs_rows(V, 7, 2, u, f, th)
+            if core:
+                _core_rows(V, 7, 2, u, f, th, aux, 1 - int(st[4]))
+            else:
+                _rhs_rows(V, 7, 2, u, f, th)
             for i in range(n):
                 V[5, i] = V[2, i] - _E32 * (V[4, i] - V[1, i]) - 2.0 * (V[3, i] - V[0, i])
             if st[2] == 1.0:
@@ -477,14 +370,19 @@ def integrate_interval(x, t0, t1, u, f, th, rtol, atol, h, hmax, max_steps, stat
                 x[i] = V[7, i]
                 V[0, i] = V[2, i]
             st[0] += 1.0
+            st[4] = 1.0 - st[4]          # the terms of the last stage are those of f(x) now
             # (0.8 / cbrt(err) >= 5 for err <= 0.16^3: the cube root only where it sets the factor)
             fac = 5.0 if err <= 0.004096 else min(5.0, 0.8 / np.cbrt(err))
+            if st[3] != 0.0 and fac > 1.0:
+                fac = 1.0
+            st[3] = 0.0
             h = h * fac
             if last:
                 # a step shortened to hit the sample instant says nothing against the longer proposal
                 h = max(h, h_try)
         else:
             stats[1] += 1
+            st[3] = 1.0
             if st[0] > 0.0:              # a rejected step gets a fresh Jacobian (one evaluated at this x,
                 st[0] = -1.0             # age 0, is that already: x, u and f are those of its evaluation)
             fac = 0.2 if not err < 64.0 else max(0.2, 0.8 / np.cbrt(err))     # (0.8 / cbrt(64) = 0.2)
@@ -637,18 +535,19 @@ def run_closed_loop(th, x0, t, r, rdot, fext, z0, S, axes, axis_off, strides, sc
     """
     x = x0.copy()
     z = z0.copy()
-    V, J, W, piv, st, F = new_workspace(x.shape[0])
+    V, J, W, piv, st, F, aux = new_workspace(x.shape[0])
     return _sampled_loop(th, x, t, r, rdot, fext, z, S, axes, axis_off, strides, sched_idx, in_idx,
                          u_off, u_lim, aw, gain, noise, quant, rtol, atol, h0, max_steps, jac_max_age,
                          X, U_cmd, U_sat, stats, sched_a, grp, cols, ext, np.empty(N_SIGNALS), np.empty(S.shape[1:]),
                          np.zeros(sched_idx.shape[0], dtype=np.int64), np.zeros(sched_idx.shape[0]),
-                         np.zeros(z.shape[0]), np.zeros(1), V, J, W, piv, st, F)
+                         np.zeros(z.shape[0]), np.zeros(1), V, J, W, piv, st, F, aux)
 
 
 @njit(cache=True, error_model="numpy")
 def _sampled_loop(th, x, t, r, rdot, fext, z, S, axes, axis_off, strides, sched_idx, in_idx,
                   u_off, u_lim, aw, gain, noise, quant, rtol, atol, h0, max_steps, jac_max_age,
-                  X, U_cmd, U_sat, stats, sched_a, grp, cols, ext, meas, M, ipos, tpos, zn, pf, V, J, W, piv, st, F):
+                  X, U_cmd, U_sat, stats, sched_a, grp, cols, ext, meas, M, ipos, tpos, zn, pf, V, J, W, piv, st, F,
+                  aux):
     """The loop of :func:`run_closed_loop`, on borrowed views of its arrays (x, z and the work
     arrays, which it owns, included): every owner is a parameter, alive for the whole call."""
     th, x, t, r, rdot, fext, z = (_borrowed(th), _borrowed(x), _borrowed(t), _borrowed(r), _borrowed(rdot),
@@ -659,7 +558,7 @@ def _sampled_loop(th, x, t, r, rdot, fext, z, S, axes, axis_off, strides, sched_
     U_sat, stats, grp, cols, ext = _borrowed(U_sat), _borrowed(stats), _borrowed(grp), _borrowed(cols), _borrowed(ext)
     meas, M, ipos, tpos, zn, pf = (_borrowed(meas), _borrowed(M), _borrowed(ipos), _borrowed(tpos), _borrowed(zn),
                                    _borrowed(pf))
-    ws = (_borrowed(V), _borrowed(J), _borrowed(W), _borrowed(piv), _borrowed(st), _borrowed(F))
+    ws = (_borrowed(V), _borrowed(J), _borrowed(W), _borrowed(piv), _borrowed(st), _borrowed(F), _borrowed(aux))
     n = t.shape[0]
     alpha = th[A_B] / th[A_A]
     h = h0
@@ -735,13 +634,16 @@ def _source_fingerprint(paths) -> str:
 def _dependency_sources():
     from pathlib import Path
     pkg = Path(__file__).resolve().parents[1]
-    return [pkg / "plant.py", *sorted((pkg / "physics").glob("*.py"))]
+    return [pkg / "plant.py", pkg / "sim" / "core_plant.py", pkg / "sim" / "linalg.py",
+            *sorted((pkg / "physics").glob("*.py"))]
 
 
 def _key_caches_on_dependencies() -> str:
     fp = _source_fingerprint(_dependency_sources())
-    for fn in (rhs_into, _rhs_rows, jac_into, _jac_forward, _jac_grouped, _lu, _solve, _lu6, _solve6, new_workspace,
-               integrate_interval, measure,
+    from . import core_plant as _cp
+    for fn in (_cp._root, _cp._modulus, _cp.core_rhs, _cp._slope, _cp._root_d, _cp.core_jac, _cp.evaluate,
+               rhs_into, _rhs_rows, _core_rows, jac_into, _jac_forward, _jac_grouped, _jac_grouped_at, _lu, _solve,
+               _lu6, _solve6, new_workspace, integrate_interval, measure,
                _axis_position, controller_step, _controller_step, filter_scheduling, run_closed_loop,
                _sampled_loop, trace_extremes):
         cache = getattr(fn, "_cache", None)
