@@ -223,6 +223,7 @@ class RunResult:
     timings: dict[str, float]
     scenarios: list[dict[str, Any]]
     detail_rule: str = ""
+    unstated: list[dict[str, Any]] = field(default_factory=list)  # values the config did not state (defaults)
     linear_grid: Any = field(default=None, repr=False)
     controller_exports: dict[str, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
     runs: list[VerificationRun] = field(default_factory=list)   # every verification run, all grid points
@@ -297,6 +298,7 @@ class RunResult:
             "description": self.description,
             "provenance": {"config_sha256": self.config_sha256, "created": self.created, "versions": self.versions},
             "parameters": self.parameters,
+            "unstated": [{k: u[k] for k in ("path", "value", "source")} for u in self.unstated],
             "derived": self.derived,
             "grid": grid,
             "specs": [{k: s[k] for k in ("key", "label", "target", "unit", "kind")} for s in self.specs],

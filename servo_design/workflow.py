@@ -227,8 +227,8 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
         grid={"positions": positions, "loads": loads}, load_axis=load_axis, specs=spec_table,
         controllers=controllers, points=points, schedules=schedules, between_points=between,
         details=details, curves=curves, warnings=dedupe(warnings), timings=dict(timer.times),
-        scenarios=scenarios, detail_rule=rule, linear_grid=lin, runs=runs, midpoints=mids,
-        controller_exports=controller_exports(designs, scheduled, controllers, specs_obj),
+        scenarios=scenarios, detail_rule=rule, unstated=_unstated(config), linear_grid=lin, runs=runs,
+        midpoints=mids, controller_exports=controller_exports(designs, scheduled, controllers, specs_obj),
         loops=loops, family_steps=family)
 
 
@@ -237,6 +237,12 @@ def versions() -> dict[str, str]:
     import scipy
     return {"servo-design": __version__, "control": control.__version__, "numpy": np.__version__,
             "scipy": scipy.__version__}
+
+
+def _unstated(config) -> list[dict[str, Any]]:
+    """The values the config file did not state (defaults, oil and preset values), for the report."""
+    f = getattr(config, "unstated", None)
+    return f() if callable(f) else []
 
 
 def resolved_parameters(config) -> dict[str, Any]:

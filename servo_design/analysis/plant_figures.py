@@ -96,4 +96,16 @@ def derived_figures(plant) -> dict[str, Any]:
             "edge_coefficients": list(plant.edge_coefficients), "base_volumes_m3": list(plant.base_volumes),
             "line_volumes_m3": list(plant.line_volumes), "moving_mass_kg": plant.moving_mass,
             "is_motor": plant.is_motor, "n_states": plant.n_states, "state_names": list(plant.state_names),
-            "line_rule": plant.line_rule}
+            "line_rule": plant.line_rule, "oil_mass_kg": _oil_mass_range(plant)}
+
+
+def _oil_mass_range(plant) -> list[float] | None:
+    """[least, most] oil mass moving with the piston over the stroke (eq. 4.3.22) [kg]; None if not counted."""
+    if plant.is_motor or not plant.options.include_oil_mass:
+        return None
+    from ..physics.cylinder import chamber_volumes, oil_mass
+    a_a, a_b = plant.areas
+    x = np.array([0.0, plant.cylinder.stroke])
+    v_a, v_b = chamber_volumes(x, a_a, a_b, plant.cylinder.stroke, *plant.base_volumes)
+    m = np.asarray(oil_mass(plant.fluid.density, v_a, v_b), float)
+    return [float(m.min()), float(m.max())]

@@ -21,6 +21,7 @@ from .reading import decode_config, read_config_bytes, read_yaml
 from .resolve import (_default_step, _design, _resolve_components, _resolve_detail, _resolve_grid,
                       _resolve_identification, _resolve_simulation)
 from .run_config import RunConfig
+from .stated import stated_paths
 from .schema import RunConfigModel, _SCHEMA, _scenario
 
 
@@ -89,6 +90,7 @@ def parse_config(data: Any, *, source: str = "config", sha256: str = "") -> RunC
         raise _first_error(err) from None
     components, extra = _resolve_components(m)
     extra["sweep"] = m.sweep
+    extra["stated"] = stated_paths(data)   # which values the file stated (the report lists the rest)
     extra["simulation"] = _resolve_simulation(m, components)
     extra["identification"] = _resolve_identification(m)
     _check_volumes(components)

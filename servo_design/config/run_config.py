@@ -129,6 +129,12 @@ class RunConfig:
                          "detail_pairs": [list(p) for p in self.detail_pairs], "detail_cap": self.detail_cap}
         return out
 
+    def unstated(self) -> list[dict[str, Any]]:
+        """The values the file did not state and the models read: defaults, oil and preset values
+        (see :func:`servo_design.config.stated.unstated_values`)."""
+        from .stated import unstated_values
+        return unstated_values(self)
+
     def derived(self) -> dict[str, Any]:
         """Derived figures for ``servo-design check`` (see :func:`derived_figures`)."""
         return derived_figures(self)
