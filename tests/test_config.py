@@ -415,3 +415,21 @@ def test_loop_warnings_of_the_extended_plant():
     d["verification"]["scenarios"] = [{"type": "velocity_step", "size": "20 mm/s"},
                                       {"type": "load_step", "force": "1 kN"}]
     assert "a velocity loop does not hold position" in "\n".join(parse_config(d).warnings)
+
+
+def test_unstated_values_name_their_source_and_skip_what_the_models_ignore():
+    """A preset valve, a named oil and a constant bulk modulus: the values they fill in are listed with that
+    source (the numbers of components.VALVES and OILS), stated keys and keys the models ignore are not."""
+    raw = copy.deepcopy(BASE)
+    raw["valve"] = {"preset": "servo-40", "lap": "0 %"}
+    raw["fluid"] = {"oil": "ISO VG 32", "bulk_modulus": "1.4 GPa"}
+    rows = {u["path"]: u for u in parse_config(raw).unstated()}
+    assert rows["valve.rated_flow"]["source"] == "valve preset servo-40"
+    assert rows["valve.rated_flow"]["value"] == comp.VALVES["servo-40"]["rated_flow"]
+    assert rows["valve.gain"]["source"] == "default"
+    assert rows["fluid.density"] == {**rows["fluid.density"], "value": comp.OILS["ISO VG 32"]["density"],
+                                     "source": "oil ISO VG 32"}
+    assert "valve.lap" not in rows and "supply.pressure" not in rows and "cylinder.bore" not in rows
+    # the scalar states the whole bulk-modulus block (constant model): no Lee coefficient is listed
+    assert not [p for p in rows if p.startswith("fluid.bulk_modulus")]
+    assert rows["fluid.temperature"]["shown"] == "40 degC"

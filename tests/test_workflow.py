@@ -342,3 +342,66 @@ def test_detail_points_all_overrides_the_cap_and_warns_above_twenty():
     cfg = SimpleNamespace(detail_points="corners", detail_points_mode="corners", detail_cap=2)
     details, _ = wf._detail_points(cfg, pos, loads, "p_L", pts, ["pid"], {}, {}, None, warnings)
     assert [d.index for d in details] == [0, 2] and details[0].reason == "grid corner, worst point of PID"
+
+
+def _layout_overflow(html: str) -> list[tuple]:
+    """(page, what, excess [CSS px]) of every table past the page's content box and every text or image in a
+    table cell past that cell's right border, in WeasyPrint's layout of ``html`` (the PDF's layout)."""
+    import weasyprint
+
+    def walk(b):
+        yield b
+        for c in getattr(b, "children", None) or []:
+            yield from walk(c)
+    out = []
+    for n, page in enumerate(weasyprint.HTML(string=html).render().pages, 1):
+        pb = page._page_box
+        right = pb.margin_width() - pb.margin_right
+        for b in walk(pb):
+            kind = type(b).__name__
+            if kind == "TableBox" and b.position_x + b.border_width() > right:
+                out.append((n, "table", b.position_x + b.border_width() - right))
+            elif kind == "TableCellBox":
+                edge = b.position_x + b.border_width()
+                out += [(n, getattr(t, "text", kind), t.position_x + t.margin_width() - edge) for t in walk(b)
+                        if type(t).__name__ in ("TextBox", "InlineReplacedBox", "BlockReplacedBox")
+                        and t.position_x + t.margin_width() > edge]
+    return out
+
+
+# about 4 s: WeasyPrint lays out the tiny report once more
+def test_no_table_is_wider_than_the_page(done):
+    _, out = done
+    assert _layout_overflow((out / "report.html").read_text(encoding="utf-8")) == []
+
+
+def test_the_layout_measure_finds_a_wide_table_and_an_overflowing_cell():
+    wide = ("<table><tr><td>" + "x" * 300 + "</td></tr></table><table style='width: 100%; table-layout: fixed'>"
+            "<col style='width: 10%'><col><tr><td>an_unbreakable_word_in_a_narrow_column</td><td>b</td></tr></table>")
+    found = _layout_overflow(f"<html><head><style>@page {{ size: A4; margin: 12mm }}</style></head><body>{wide}"
+                             "</body></html>")
+    # the first table grows with its cell (past the page); the fixed one keeps its column and the word spills
+    assert [w for _, w, _ in found] == ["table", "an_unbreakable_word_in_a_narrow_column"]
+
+
+def test_the_report_lists_the_values_the_config_did_not_state(done):
+    """results.json 'unstated' against the TINY text itself: no stated key listed, unstated ones the models read
+    listed with their defaults (oil mass, friction, bulk-modulus model), keys the models ignore left out."""
+    import yaml
+
+    from servo_design.components import Friction, Options
+    from servo_design.config.stated import stated_paths
+    _, out = done
+    doc = json.loads((out / "results.json").read_text())
+    listed = {u["path"]: u for u in doc["unstated"]}
+    stated = stated_paths(yaml.safe_load(TINY))
+    assert not [p for p in listed if any(p == s or p.startswith(s + ".") or s.startswith(p + ".") for s in stated)]
+    assert listed["options.include_oil_mass"]["value"] is Options().include_oil_mass is True
+    assert listed["friction.coulomb"]["value"] == Friction().coulomb
+    assert listed["fluid.bulk_modulus.model"]["source"] == "default"
+    assert "lines.a.length" in listed and "lines.p.length" in listed       # default lines: none
+    assert "lines.p.diameter" not in listed            # no line: its diameter is read by nothing
+    assert "power_unit.pump_flow" not in listed        # an ideal supply has no pump
+    html = (out / "report.html").read_text(encoding="utf-8")
+    assert "Values the config did not state" in html and "options.include_oil_mass" in html
+    assert "Plant key figures" in html
