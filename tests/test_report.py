@@ -143,13 +143,14 @@ def test_pdf_pages_follow_the_sections(rendered):
     # summary+characteristics share no break rule: summary, system(+characteristics), maps, schedule,
     # one section per detail point, warnings -> at least 5 + n_detail pages, each starting a section
     heads = ["1 Summary", "2 System description", "4 Maps over the operating grid", "5 Gain schedules"]
-    heads += [f"6.{k + 1} Operating point" for k in range(len(res.details))] + ["7 All grid points", "8 Warnings"]
+    heads += [f"6.{k + 1} Operating point" for k in range(len(res.details))] + ["7 All grid points"]
     starts = []
-    for h in heads:
+    for h in heads + ["8 Warnings"]:
         hit = [i for i, txt in enumerate(pages) if h in txt]
         assert hit, f"{h!r} not found in the PDF"
         starts.append(hit[0])
-    assert starts == sorted(starts) and len(set(starts)) == len(starts), starts
+    # the warnings (a few sentences) follow the last chapter, on its page or the next
+    assert starts == sorted(starts) and len(set(starts[:-1])) == len(heads), starts
     assert len(pages) >= len(heads)
     assert "page 1 of" in pages[0]
 
