@@ -28,6 +28,7 @@ def _env() -> jinja2.Environment:
     env.filters["num"] = fmt_num
     env.filters["vs"] = fmt_vs
     env.filters["clabel"] = lambda c: CONTROLLER_LABELS.get(c, c)
+    env.filters["unit"] = unit_text
     env.filters["abbr"] = lambda keys: " ".join(SPEC_ABBR.get(k, k) for k in keys)
     return env
 
@@ -176,7 +177,7 @@ def build_context(result, figures) -> dict[str, Any]:
         "freq_checks": frequency_check_rows(result),
         "control_laws": control_laws(result),
         "plant_rows": plant_key_figures(result),
-        "unstated_columns": _halves([{**u, "shown": pretty_units(u["shown"]), "source": u["source"].split(" ")[0]}
+        "unstated_columns": _halves([{**u, "shown": _unstated_text(u), "source": u["source"].split(" ")[0]}
                                      for u in (getattr(result, "unstated", None) or [])]),
         "unstated_sources": sorted({u["source"] for u in (getattr(result, "unstated", None) or [])
                                     if u["source"] != "default"}),
@@ -272,7 +273,9 @@ def control_laws(result) -> list[dict[str, str]]:
             continue
         out.append({"label": CONTROLLER_LABELS.get(c, c), "law": law, "units": units,
                     "note": note + "; deviations from each grid point's trim (u_v0 the trimmed valve command); "
-                                   "u_v > 0 connects P→A and B→T (the piston extends), |u_v| ≤ the command limit"})
+                                   "u_v > 0 connects P→A and B→T ("
+                                   + ("the motor turns in the positive sense" if motor else "the piston extends")
+                                   + "), |u_v| ≤ the command limit"})
     return out
 
 
@@ -281,6 +284,21 @@ def pretty_units(text: str) -> str:
     for a, b in (("^2", "²"), ("^3", "³"), ("*", "·"), (" um", " µm"), ("degC", "°C")):
         text = text.replace(a, b)
     return text
+
+
+def _unstated_text(u: dict) -> str:
+    """An unstated value as printed: units prettified, a motor's speeds in rad/s."""
+    text = pretty_units(u["shown"])
+    if u["path"].startswith("motor.") and text.endswith(" 1/s"):
+        text = text[:-4] + " rad/s"
+    return text
+
+
+def unit_text(unit: str, section: str = "") -> str:
+    """A parameter table's unit as printed; a motor's speeds in rad/s (its "1/s" is per radian)."""
+    if section == "motor" and unit in ("1/s", "1/s^2"):
+        unit = "rad/s" if unit == "1/s" else "rad/s^2"
+    return pretty_units(f" {unit}")[1:] if unit else unit
 
 
 def _halves(rows: list) -> list[list]:
