@@ -127,11 +127,15 @@ def _print_parameters(cfg) -> None:
                 text = "[" + ", ".join(show(x, spec).split()[0] for x in v) + f"] {unit[1]}"
             else:
                 text = "none" if v is None else str(v)
+            if path in unstated:          # not in the file: say where the value came from
+                text += f"  [{unstated[path]}]"
             print(f"  {path:<44} {text}")
 
     params = cfg.resolved_parameters()
     params.pop("name"), params.pop("description")
-    print("Resolved parameters (SI, display unit in brackets):")
+    unstated = {u["path"]: u["source"] for u in cfg.unstated()}
+    print("Resolved parameters (SI, display unit in parentheses; [default], [oil ...], [valve preset ...]: not "
+          "stated in the file and read by the models):")
     walk("", params)
 
 

@@ -349,11 +349,15 @@ def plant_key_figures(result) -> list[tuple[str, str]]:
                                  f"{cyl['stroke'] * 1e3:.4g} mm; A_A = {der['area_a_m2'] * 1e4:.4g} cm², "
                                  f"A_B = {der['area_b_m2'] * 1e4:.4g} cm², α = A_B/A_A = {der['area_ratio']:.4g}"))
     sup, pu = par.get("supply") or {}, par.get("power_unit") or {}
-    if sup:
-        rows.append(("Supply", f"p_s = {sup['pressure'] / 1e5:.4g} bar, p_T = {sup['tank_pressure'] / 1e5:.4g} bar"
-                               + (f"; power unit {pu['type'].replace('_', ' ')}, pump "
-                                  f"{pu['pump_flow'] * 6e4:.4g} l/min" if pu and pu.get("type") != "ideal"
-                                  else "; ideal (constant supply pressure)")))
+    if sup and pu and pu.get("type") not in (None, "ideal"):
+        rows.append(("Supply", f"power unit {pu['type'].replace('_', ' ')}: pump {pu['pump_flow'] * 6e4:.4g} l/min, "
+                               f"relief {pu['relief_pressure'] / 1e5:.4g} bar"
+                               + (f", accumulator {pu['accumulator_volume'] * 1e3:.3g} l pre-charged to "
+                                  f"{pu['accumulator_precharge'] / 1e5:.4g} bar" if pu.get("accumulator_volume") else "")
+                               + f"; p_s is a state of the power unit; p_T = {sup['tank_pressure'] / 1e5:.4g} bar"))
+    elif sup:
+        rows.append(("Supply", f"p_s = {sup['pressure'] / 1e5:.4g} bar, p_T = {sup['tank_pressure'] / 1e5:.4g} bar; "
+                               "ideal (constant supply pressure)"))
     lines = par.get("lines") or {}
     shown = [f"{k.upper()} {ln['length']:.3g} m × {ln['diameter'] * 1e3:.3g} mm"
              for k, ln in lines.items() if ln.get("length")]
