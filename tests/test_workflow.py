@@ -84,7 +84,8 @@ def test_every_output_is_written(done):
     heads = ["1 Summary", "2 System description", "4 Maps", "5 Gain schedules", "6.1 Operating point",
              "6.2 Operating point", "7 All grid points", "8 Linearization checked", "9 Warnings"]
     first = [next(i for i, t in enumerate(pages) if h in t) for h in heads]
-    assert first == sorted(first) and len(set(first)) == len(first)
+    # sections 1 to 7 open pages of their own; the linearization check and the warnings follow section 7
+    assert first == sorted(first) and len(set(first[:7])) == 7
 
 
 def test_frequency_check_is_in_results_json_for_each_detail_point(done):
@@ -405,3 +406,20 @@ def test_the_report_lists_the_values_the_config_did_not_state(done):
     html = (out / "report.html").read_text(encoding="utf-8")
     assert "Values the config did not state" in html and "options.include_oil_mass" in html
     assert "Plant key figures" in html
+
+
+def test_page_one_plant_figures_match_hand_values(done):
+    """Areas and alpha from the bore and rod by hand, f_h over the grid from the point list, and the oil mass
+    (eq. 4.3.22: rho (V_A + V_B), least with the piston retracted, as A_B < A_A) from the chamber volumes."""
+    import html as _html
+    _, out = done
+    doc = json.loads((out / "results.json").read_text())
+    text = _html.unescape((out / "report.html").read_text(encoding="utf-8"))
+    a_a, a_b = math.pi / 4 * 0.063 ** 2, math.pi / 4 * (0.063 ** 2 - 0.036 ** 2)
+    assert f"A_A = {a_a * 1e4:.4g} cm², A_B = {a_b * 1e4:.4g} cm², α = A_B/A_A = {a_b / a_a:.4g}" in text
+    f = [p["natural_frequency_hz"] for p in doc["operating_points"]]
+    assert f"f_h = {min(f):.3g} … {max(f):.3g} Hz" in text
+    rho, v0 = doc["parameters"]["fluid"]["density"], sum(doc["derived"]["base_volumes_m3"])
+    lo, hi = rho * (v0 + a_b * 0.5), rho * (v0 + a_a * 0.5)
+    assert f"oil in chambers and lines {lo:.3g} … {hi:.3g} kg over the stroke" in text
+    assert "Q_N = 40 l/min per land at Δp_N = 35 bar, f_v = 80 Hz" in text

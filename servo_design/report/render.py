@@ -15,6 +15,8 @@ from typing import Any, Sequence
 
 import jinja2
 
+from .plant_summary import halves, plant_key_figures, unit_text, unstated_rows, unstated_sources
+
 TEMPLATES = Path(__file__).parent / "templates"
 
 CONTROLLER_LABELS = {"pid": "PID", "pi": "PI", "p": "P", "lqi": "LQI", "lqr": "LQR",
@@ -177,10 +179,8 @@ def build_context(result, figures) -> dict[str, Any]:
         "freq_checks": frequency_check_rows(result),
         "control_laws": control_laws(result),
         "plant_rows": plant_key_figures(result),
-        "unstated_columns": _halves([{**u, "shown": _unstated_text(u), "source": u["source"].split(" ")[0]}
-                                     for u in (getattr(result, "unstated", None) or [])]),
-        "unstated_sources": sorted({u["source"] for u in (getattr(result, "unstated", None) or [])
-                                    if u["source"] != "default"}),
+        "unstated_columns": halves(unstated_rows(result)),
+        "unstated_sources": unstated_sources(result),
         "knob_rows": knob_rows(result),
         "img": _img_data,
         "point_text": lambda p: _point_text(p, result.load_axis, motor),
@@ -277,117 +277,6 @@ def control_laws(result) -> list[dict[str, str]]:
                                    + ("the motor turns in the positive sense" if motor else "the piston extends")
                                    + "), |u_v| ≤ the command limit"})
     return out
-
-
-def pretty_units(text: str) -> str:
-    """Unit text as printed: ``mm^2/s`` -> ``mm²/s``, ``N*s/m`` -> ``N·s/m``, ``um`` -> ``µm``."""
-    for a, b in (("^2", "²"), ("^3", "³"), ("*", "·"), (" um", " µm"), ("degC", "°C")):
-        text = text.replace(a, b)
-    return text
-
-
-def _unstated_text(u: dict) -> str:
-    """An unstated value as printed: units prettified, a motor's speeds in rad/s."""
-    text = pretty_units(u["shown"])
-    if u["path"].startswith("motor.") and text.endswith(" 1/s"):
-        text = text[:-4] + " rad/s"
-    return text
-
-
-def unit_text(unit: str, section: str = "") -> str:
-    """A parameter table's unit as printed; a motor's speeds in rad/s (its "1/s" is per radian)."""
-    if section == "motor" and unit in ("1/s", "1/s^2"):
-        unit = "rad/s" if unit == "1/s" else "rad/s^2"
-    return pretty_units(f" {unit}")[1:] if unit else unit
-
-
-def _halves(rows: list) -> list[list]:
-    """``rows`` cut into two consecutive columns (the first one the longer)."""
-    k = (len(rows) + 1) // 2
-    return [rows[:k], rows[k:]] if rows else []
-
-
-def _span(values, fmt: str = "{:.3g}") -> str:
-    """``lo … hi`` of finite values (one value if they agree), ``n/a`` if none."""
-    v = [float(x) for x in values if x is not None and math.isfinite(float(x))]
-    if not v:
-        return "n/a"
-    lo, hi = min(v), max(v)
-    return fmt.format(lo) if fmt.format(lo) == fmt.format(hi) else f"{fmt.format(lo)} … {fmt.format(hi)}"
-
-
-def plant_key_figures(result) -> list[tuple[str, str]]:
-    """(item, figures) rows of the plant that shape the design, in engineering units, for page 1.
-
-    The hydraulic mode over the grid (f_h, omega_h, zeta_h at the grid points, the same values the
-    point table lists), valve, actuator, supply, lines and moving mass, read from the resolved parameters.
-    """
-    par, der = result.parameters or {}, result.derived or {}
-    pts = result.points
-    rows: list[tuple[str, str]] = []
-    if pts:
-        f = [p.natural_frequency_hz for p in pts]
-        lo = min(range(len(pts)), key=lambda i: f[i] if math.isfinite(f[i]) else math.inf)
-        rows.append(("Hydraulic mode over the grid",
-                     f"f_h = {_span(f)} Hz (ω_h = {_span([2 * math.pi * x for x in f], '{:.4g}')} rad/s; lowest at "
-                     f"#{pts[lo].index}), ζ_h = {_span([p.damping_ratio for p in pts], '{:.2g}')} "
-                     "(the hydraulic pole pair of the linearized plant)"))
-    v = par.get("valve") or {}
-    if v:
-        lap = v.get("lap", 0.0)
-        rows.append(("Valve", f"Q_N = {v['rated_flow'] * 6e4:.4g} l/min per land at Δp_N = "
-                              f"{v['rated_pressure_drop'] / 1e5:.4g} bar, f_v = {v['natural_frequency']:.4g} Hz, "
-                              f"ζ_v = {v['damping']:.3g}, lap {100 * lap:+.3g} % "
-                              f"({'underlap' if lap < 0 else 'overlap' if lap > 0 else 'critical centre'})"
-                              + (f", preset {v['preset']}" if v.get("preset") else "")))
-    mot, cyl = par.get("motor"), par.get("cylinder") or {}
-    if der.get("is_motor") and mot:
-        rows.append(("Motor", f"D = {mot['displacement'] * 1e6:.4g} cm³/rev "
-                              f"({der['area_a_m2'] * 1e6:.4g} cm³/rad), inertia J = {mot['inertia']:.4g} kg m²"))
-    elif cyl:
-        rows.append(("Cylinder", f"{cyl.get('type', '')} {cyl['bore'] * 1e3:.4g}/{cyl['rod'] * 1e3:.4g} × "
-                                 f"{cyl['stroke'] * 1e3:.4g} mm; A_A = {der['area_a_m2'] * 1e4:.4g} cm², "
-                                 f"A_B = {der['area_b_m2'] * 1e4:.4g} cm², α = A_B/A_A = {der['area_ratio']:.4g}"))
-    sup, pu = par.get("supply") or {}, par.get("power_unit") or {}
-    if sup and pu and pu.get("type") not in (None, "ideal"):
-        rows.append(("Supply", f"power unit {pu['type'].replace('_', ' ')}: pump {pu['pump_flow'] * 6e4:.4g} l/min, "
-                               f"relief {pu['relief_pressure'] / 1e5:.4g} bar"
-                               + (f", accumulator {pu['accumulator_volume'] * 1e3:.3g} l pre-charged to "
-                                  f"{pu['accumulator_precharge'] / 1e5:.4g} bar" if pu.get("accumulator_volume") else "")
-                               + f"; p_s is a state of the power unit; p_T = {sup['tank_pressure'] / 1e5:.4g} bar"))
-    elif sup:
-        rows.append(("Supply", f"p_s = {sup['pressure'] / 1e5:.4g} bar, p_T = {sup['tank_pressure'] / 1e5:.4g} bar; "
-                               "ideal (constant supply pressure)"))
-    lines = par.get("lines") or {}
-    shown = [f"{k.upper()} {ln['length']:.3g} m × {ln['diameter'] * 1e3:.3g} mm"
-             for k, ln in lines.items() if ln.get("length")]
-    rule = (der.get("line_rule") or {}).get("lines") or {}
-    dist = [k.upper() for k, r in rule.items() if r.get("distributed")]
-    rows.append(("Lines", (", ".join(shown) if shown else "none (valve on the actuator)")
-                 + (f"; distributed: {', '.join(dist)}" if dist else "; all lumped into the chamber volumes")))
-    m = der.get("moving_mass_kg")
-    if m is not None:
-        if der.get("is_motor"):
-            rows.append(("Moving inertia", f"{m:.4g} kg m²"))
-        else:
-            load = (par.get("load") or {}).get("mass", 0.0)
-            piston = cyl.get("piston_mass", 0.0)
-            oil = der.get("oil_mass_kg")
-            text = f"load {load:.4g} kg" + (f" + piston {piston:.4g} kg" if piston else "")
-            text += (f" + oil in chambers and lines {_span(oil)} kg over the stroke (options.include_oil_mass)"
-                     if oil else "; the oil's mass is not counted")
-            rows.append(("Moving mass", text))
-    fl = par.get("fluid") or {}
-    bm = fl.get("bulk_modulus") or {}
-    if bm:
-        model = bm.get("model")
-        e = bm.get("E_max") if model in ("lee", "hoffmann") else bm.get("value")
-        rows.append(("Fluid", (f"{fl['oil']}, " if fl.get("oil") else "")
-                     + f"{fl.get('temperature', math.nan):.3g} °C, ρ = {fl.get('density', math.nan):.4g} kg/m³; "
-                     f"bulk modulus model {model}"
-                     + (f", {'E_max' if model in ('lee', 'hoffmann') else 'E'} = {e / 1e9:.3g} GPa" if e else "")
-                     + (f", air {100 * bm['air_fraction']:.3g} %" if model == "air" else "")))
-    return rows
 
 
 def split_columns(groups: list[tuple[str, list]]) -> list[list[tuple[str, list]]]:
