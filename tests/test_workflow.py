@@ -84,7 +84,8 @@ def test_every_output_is_written(done):
     heads = ["1 Summary", "2 System description", "4 Maps", "5 Gain schedules", "6.1 Operating point",
              "6.2 Operating point", "7 All grid points", "8 Linearization checked", "9 Warnings"]
     first = [next(i for i, t in enumerate(pages) if h in t) for h in heads]
-    assert first == sorted(first) and len(set(first)) == len(first)
+    # sections 1 to 7 open pages of their own; the linearization check and the warnings follow section 7
+    assert first == sorted(first) and len(set(first[:7])) == 7
 
 
 def test_frequency_check_is_in_results_json_for_each_detail_point(done):
@@ -342,3 +343,83 @@ def test_detail_points_all_overrides_the_cap_and_warns_above_twenty():
     cfg = SimpleNamespace(detail_points="corners", detail_points_mode="corners", detail_cap=2)
     details, _ = wf._detail_points(cfg, pos, loads, "p_L", pts, ["pid"], {}, {}, None, warnings)
     assert [d.index for d in details] == [0, 2] and details[0].reason == "grid corner, worst point of PID"
+
+
+def _layout_overflow(html: str) -> list[tuple]:
+    """(page, what, excess [CSS px]) of every table past the page's content box and every text or image in a
+    table cell past that cell's right border, in WeasyPrint's layout of ``html`` (the PDF's layout)."""
+    import weasyprint
+
+    def walk(b):
+        yield b
+        for c in getattr(b, "children", None) or []:
+            yield from walk(c)
+    out = []
+    for n, page in enumerate(weasyprint.HTML(string=html).render().pages, 1):
+        pb = page._page_box
+        right = pb.margin_width() - pb.margin_right
+        for b in walk(pb):
+            kind = type(b).__name__
+            if kind == "TableBox" and b.position_x + b.border_width() > right:
+                out.append((n, "table", b.position_x + b.border_width() - right))
+            elif kind == "TableCellBox":
+                edge = b.position_x + b.border_width()
+                out += [(n, getattr(t, "text", kind), t.position_x + t.margin_width() - edge) for t in walk(b)
+                        if type(t).__name__ in ("TextBox", "InlineReplacedBox", "BlockReplacedBox")
+                        and t.position_x + t.margin_width() > edge]
+    return out
+
+
+# about 4 s: WeasyPrint lays out the tiny report once more
+def test_no_table_is_wider_than_the_page(done):
+    _, out = done
+    assert _layout_overflow((out / "report.html").read_text(encoding="utf-8")) == []
+
+
+def test_the_layout_measure_finds_a_wide_table_and_an_overflowing_cell():
+    wide = ("<table><tr><td>" + "x" * 300 + "</td></tr></table><table style='width: 100%; table-layout: fixed'>"
+            "<col style='width: 10%'><col><tr><td>an_unbreakable_word_in_a_narrow_column</td><td>b</td></tr></table>")
+    found = _layout_overflow(f"<html><head><style>@page {{ size: A4; margin: 12mm }}</style></head><body>{wide}"
+                             "</body></html>")
+    # the first table grows with its cell (past the page); the fixed one keeps its column and the word spills
+    assert [w for _, w, _ in found] == ["table", "an_unbreakable_word_in_a_narrow_column"]
+
+
+def test_the_report_lists_the_values_the_config_did_not_state(done):
+    """results.json 'unstated' against the TINY text itself: no stated key listed, unstated ones the models read
+    listed with their defaults (oil mass, friction, bulk-modulus model), keys the models ignore left out."""
+    import yaml
+
+    from servo_design.components import Friction, Options
+    from servo_design.config.stated import stated_paths
+    _, out = done
+    doc = json.loads((out / "results.json").read_text())
+    listed = {u["path"]: u for u in doc["unstated"]}
+    stated = stated_paths(yaml.safe_load(TINY))
+    assert not [p for p in listed if any(p == s or p.startswith(s + ".") or s.startswith(p + ".") for s in stated)]
+    assert listed["options.include_oil_mass"]["value"] is Options().include_oil_mass is True
+    assert listed["friction.coulomb"]["value"] == Friction().coulomb
+    assert listed["fluid.bulk_modulus.model"]["source"] == "default"
+    assert "lines.a.length" in listed and "lines.p.length" in listed       # default lines: none
+    assert "lines.p.diameter" not in listed            # no line: its diameter is read by nothing
+    assert "power_unit.pump_flow" not in listed        # an ideal supply has no pump
+    html = (out / "report.html").read_text(encoding="utf-8")
+    assert "Values the config did not state" in html and "options.include_oil_mass" in html
+    assert "Plant key figures" in html
+
+
+def test_page_one_plant_figures_match_hand_values(done):
+    """Areas and alpha from the bore and rod by hand, f_h over the grid from the point list, and the oil mass
+    (eq. 4.3.22: rho (V_A + V_B), least with the piston retracted, as A_B < A_A) from the chamber volumes."""
+    import html as _html
+    _, out = done
+    doc = json.loads((out / "results.json").read_text())
+    text = _html.unescape((out / "report.html").read_text(encoding="utf-8"))
+    a_a, a_b = math.pi / 4 * 0.063 ** 2, math.pi / 4 * (0.063 ** 2 - 0.036 ** 2)
+    assert f"A_A = {a_a * 1e4:.4g} cm², A_B = {a_b * 1e4:.4g} cm², α = A_B/A_A = {a_b / a_a:.4g}" in text
+    f = [p["natural_frequency_hz"] for p in doc["operating_points"]]
+    assert f"f_h = {min(f):.3g} … {max(f):.3g} Hz" in text
+    rho, v0 = doc["parameters"]["fluid"]["density"], sum(doc["derived"]["base_volumes_m3"])
+    lo, hi = rho * (v0 + a_b * 0.5), rho * (v0 + a_a * 0.5)
+    assert f"oil in chambers and lines {lo:.3g} … {hi:.3g} kg over the stroke" in text
+    assert "Q_N = 40 l/min per land at Δp_N = 35 bar, f_v = 80 Hz" in text

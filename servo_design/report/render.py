@@ -15,6 +15,8 @@ from typing import Any, Sequence
 
 import jinja2
 
+from .plant_summary import halves, plant_key_figures, unit_text, unstated_rows, unstated_sources
+
 TEMPLATES = Path(__file__).parent / "templates"
 
 CONTROLLER_LABELS = {"pid": "PID", "pi": "PI", "p": "P", "lqi": "LQI", "lqr": "LQR",
@@ -28,6 +30,7 @@ def _env() -> jinja2.Environment:
     env.filters["num"] = fmt_num
     env.filters["vs"] = fmt_vs
     env.filters["clabel"] = lambda c: CONTROLLER_LABELS.get(c, c)
+    env.filters["unit"] = unit_text
     env.filters["abbr"] = lambda keys: " ".join(SPEC_ABBR.get(k, k) for k in keys)
     return env
 
@@ -175,6 +178,9 @@ def build_context(result, figures) -> dict[str, Any]:
         "load_name": load_name,
         "freq_checks": frequency_check_rows(result),
         "control_laws": control_laws(result),
+        "plant_rows": plant_key_figures(result),
+        "unstated_columns": halves(unstated_rows(result)),
+        "unstated_sources": unstated_sources(result),
         "knob_rows": knob_rows(result),
         "img": _img_data,
         "point_text": lambda p: _point_text(p, result.load_axis, motor),
@@ -267,7 +273,9 @@ def control_laws(result) -> list[dict[str, str]]:
             continue
         out.append({"label": CONTROLLER_LABELS.get(c, c), "law": law, "units": units,
                     "note": note + "; deviations from each grid point's trim (u_v0 the trimmed valve command); "
-                                   "u_v > 0 connects P→A and B→T (the piston extends), |u_v| ≤ the command limit"})
+                                   "u_v > 0 connects P→A and B→T ("
+                                   + ("the motor turns in the positive sense" if motor else "the piston extends")
+                                   + "), |u_v| ≤ the command limit"})
     return out
 
 
