@@ -4,7 +4,8 @@ import pytest
 import control as ct
 
 from servo_design import analysis as an
-from servo_design.design import DesignSpecs, design_p_hydraulic_rule, design_pid
+from servo_design.design import DesignSpecs
+from servo_design.design.pid import design_p_hydraulic_rule, design_pid  # the implementation, without the deprecation wrapper
 from servo_design.design import pid as pidmod
 from servo_design.linearization import linearize_grid
 from servo_design.plant import HydraulicServoPlant

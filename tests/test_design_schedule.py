@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy.io import loadmat
 
-from servo_design.design import DesignSpecs, design_pid
+from servo_design.design import DesignSpecs
+from servo_design.design.pid import design_pid  # the implementation, without the deprecation wrapper
 from servo_design.design import pid as pidmod
 from servo_design.design.schedule import check_between_points, design_grid, schedule
 from servo_design.design.statefeedback import design_lqi
