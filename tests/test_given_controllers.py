@@ -137,9 +137,13 @@ def test_pid_table_reproduces_designed_verdict(designed):
         assert b.gains == pytest.approx(a.gains, rel=1e-12)
         assert b.nonlinear == pytest.approx(a.nonlinear, rel=1e-9, nan_ok=True)
     runs = {(v.controller, v.point, v.scenario): v.metrics for v in r.runs}
+    # the table is read at the trims, whose p_L sits a few ulp off the table's axis, so the two
+    # controllers' gains agree to ~1e-16 (asserted to 1e-12 above), not bitwise; the adaptive
+    # integrator's step decisions turn that into ~1e-9 in ratios of small decayed amplitudes
+    # (envelope_ratio), so the run metrics are compared to 1e-7 (the verdicts above are exact)
     for (c, i, s), m in runs.items():
         if c == "pid":
-            assert runs[("site_table", i, s)] == pytest.approx(m, rel=1e-9, abs=1e-15, nan_ok=True)
+            assert runs[("site_table", i, s)] == pytest.approx(m, rel=1e-7, abs=1e-15, nan_ok=True)
     assert set(r.controller_exports) == {"pid", "site_table"}
 
 
