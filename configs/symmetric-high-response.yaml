@@ -68,7 +68,11 @@ design:
   loop: position
   measured: [x_p, p_A, p_B]
   sample_time: 0.5 ms
-  controllers: [pid, lqi]
+  # lqi is left out: on this axis it meets the whole verdict at none of the 15 points. Its
+  # closed-loop bandwidth is 2.0-2.1 Hz against the 10 Hz asked at every point (continuous and
+  # sampled), and its phase margin falls to 53-54 deg at the robustness corner E' x 1.3, m x 0.8,
+  # f_v x 0.8. Add it back to compare: [pid, lqi]
+  controllers: [pid]
   specs:
     phase_margin: 60 deg
     gain_margin: 6 dB
