@@ -325,21 +325,29 @@ def _img_data(folder: Path, fref) -> str:
     return "data:image/png;base64," + base64.b64encode(data).decode("ascii")
 
 
-def render_html(result, figures, folder: Path) -> str:
-    """The report as one self-contained HTML string."""
+def render_html(result, figures, folder: Path, inline: bool = True) -> str:
+    """The report as one HTML string: self-contained (figures as data URLs), or with ``inline=False``
+    linking the figures' files relative to ``folder``."""
     env = _env()
     css = (TEMPLATES / "report.css").read_text(encoding="utf-8")
     ctx = build_context(result, figures)
     ctx["css"] = css
     ctx["folder"] = Path(folder)
+    if not inline:
+        ctx["img"] = lambda folder, fref: fref.file
     return env.get_template("report.html.j2").render(**ctx)
 
 
 def render_report(result, figures, folder: str | Path, formats: Sequence[str] = ("html", "pdf")) -> list[Path]:
     """Write report.html and/or report.pdf into ``folder``; return the written paths."""
     folder = Path(folder)
-    html = render_html(result, figures, folder)
-    return write_documents(html, folder, "report", formats)
+    out = []
+    if "html" in formats:
+        out += write_documents(render_html(result, figures, folder), folder, "report", ("html",))
+    if "pdf" in formats:
+        # the PDF links the PNG files: WeasyPrint parses the 5 MB of base64 of the inlined figures ~0.5 s slower
+        out += write_documents(render_html(result, figures, folder, inline=False), folder, "report", ("pdf",))
+    return out
 
 
 def write_documents(html: str, folder: str | Path, stem: str, formats: Sequence[str]) -> list[Path]:
@@ -351,13 +359,9 @@ def write_documents(html: str, folder: str | Path, stem: str, formats: Sequence[
         p.write_text(html, encoding="utf-8")
         out.append(p)
     if "pdf" in formats:
-        import logging
-
-        import weasyprint
-        logging.getLogger("weasyprint").setLevel(logging.ERROR)
-        logging.getLogger("fontTools").setLevel(logging.ERROR)
+        from .pdf import write_pdf
         p = folder / f"{stem}.pdf"
         # base_url is the output folder, and the HTML references nothing outside it
-        weasyprint.HTML(string=html, base_url=str(folder)).write_pdf(str(p))
+        write_pdf(html, str(folder), str(p))
         out.append(p)
     return out
