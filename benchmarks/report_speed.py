@@ -5,16 +5,17 @@ as a pickle for the later rounds), then times, on that result:
 
 - ``plots.make_figures`` (the two forked workers of a normal run): wall time
   and CPU time (this process and its children) per figure;
-- ``render.render_report(..., formats=("pdf",))`` (WeasyPrint render + write):
-  wall and CPU time per PDF page.
+- ``render.render_report(..., formats=("html", "pdf"))`` (HTML, then WeasyPrint
+  render + write of the PDF): wall and CPU time per PDF page.
 
 With ``--baseline REV`` the same measurement runs on a checkout of REV
 (``git worktree add``) in alternating rounds with the working tree, and the
 ratios baseline / current are printed. Then the PDF step alone is compared
 A/B in this one process: WeasyPrint renders and writes each version's
-report.html in turn (the PDF depends on the HTML only), which cancels most of
-the load of a shared machine. ``--whole`` adds one whole run
-(``workflow.run``, YAML to report) per version and prints its stage times. Timings on a loaded machine are
+PDF input (the HTML its PDF is made from, with that version's PNG handling)
+in turn, render and write timed apart, which cancels most of the load of a
+shared machine. ``--whole`` adds one whole run (``workflow.run``, YAML to
+report) per version and prints its stage times. Timings on a loaded machine are
 noisy: the CPU times and the ratio of alternating rounds are the steadier
 figures. No assertion: this is a measurement.
 
@@ -65,6 +66,11 @@ def measure(config: str, cache: str | None, out: str | None) -> dict:
         w1, c1 = time.perf_counter(), _cpu()
         render.render_report(result, figs, folder, formats=("html", "pdf"))
         w2, c2 = time.perf_counter(), _cpu()
+        try:        # the HTML the PDF is made from (a version whose PDF links the figure files)
+            pdf_html = render.render_html(result, figs, folder, inline=False)
+        except TypeError:                   # an older version: the PDF comes from report.html
+            pdf_html = (folder / "report.html").read_text(encoding="utf-8")
+        (folder / "pdf_input.html").write_text(pdf_html, encoding="utf-8")
         from pypdf import PdfReader
         pages = len(PdfReader(str(folder / "report.pdf")).pages)
         png_bytes = sum((folder / f.file).stat().st_size for f in figs)
@@ -73,8 +79,22 @@ def measure(config: str, cache: str | None, out: str | None) -> dict:
             "pdf_wall": w2 - w1, "pdf_cpu": c2 - c1, "png_MB": png_bytes / 1e6, "pdf_MB": pdf_bytes / 1e6}
 
 
-def pdf_ab(htmls: dict[str, Path], n: int) -> dict[str, dict]:
-    """WeasyPrint render + write of each HTML in turn, ``n`` times: best CPU and wall time, pages."""
+def _pdf_context(src: Path):
+    """The PNG pass-through of the version at ``src`` (report/pdf.py), or a no-op for a version without."""
+    import contextlib
+    import importlib.util
+    f = Path(src) / "servo_design" / "report" / "pdf.py"
+    if not f.exists():
+        return contextlib.nullcontext
+    spec = importlib.util.spec_from_file_location(f"_pdf_{abs(hash(str(src)))}", f)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return getattr(mod, "png_passthrough", contextlib.nullcontext)
+
+
+def pdf_ab(htmls: dict[str, Path], srcs: dict[str, Path], n: int) -> dict[str, dict]:
+    """WeasyPrint render, then write, of each version's PDF input in turn (with that version's PNG
+    handling), ``n`` times: best CPU and wall times of render, write and both, pages."""
     import logging
 
     import weasyprint
@@ -82,15 +102,20 @@ def pdf_ab(htmls: dict[str, Path], n: int) -> dict[str, dict]:
     logging.getLogger("fontTools").setLevel(logging.ERROR)
     weasyprint.HTML(string="<p>warm-up</p>").write_pdf()
     texts = {k: p.read_text(encoding="utf-8") for k, p in htmls.items()}
-    out: dict[str, dict] = {k: {"cpu": float("inf"), "wall": float("inf")} for k in htmls}
+    ctx = {k: _pdf_context(srcs[k]) for k in htmls}
+    keys = ("cpu", "wall", "render_cpu", "render_wall", "write_cpu", "write_wall")
+    out: dict[str, dict] = {k: {q: float("inf") for q in keys} for k in htmls}
     for _ in range(n):
         for k, html in texts.items():
-            w0, c0 = time.perf_counter(), _cpu()
-            doc = weasyprint.HTML(string=html, base_url=str(htmls[k].parent)).render()
-            doc.write_pdf()
-            w1, c1 = time.perf_counter(), _cpu()
-            out[k] = {"cpu": min(out[k]["cpu"], c1 - c0), "wall": min(out[k]["wall"], w1 - w0),
-                      "pages": len(doc.pages)}
+            with ctx[k]():
+                w0, c0 = time.perf_counter(), _cpu()
+                doc = weasyprint.HTML(string=html, base_url=str(htmls[k].parent)).render()
+                w1, c1 = time.perf_counter(), _cpu()
+                doc.write_pdf()
+                w2, c2 = time.perf_counter(), _cpu()
+            got = {"cpu": c2 - c0, "wall": w2 - w0, "render_cpu": c1 - c0, "render_wall": w1 - w0,
+                   "write_cpu": c2 - c1, "write_wall": w2 - w1}
+            out[k] = {**{q: min(out[k][q], got[q]) for q in keys}, "pages": len(doc.pages)}
     return out
 
 
@@ -165,8 +190,8 @@ def main(argv=None) -> int:
                     rounds[k].append(_worker(src, config, str(Path(tmp) / f"{abs(hash(k))}.pkl"), keep))
                     print(f"round {i + 1} {k}: figures {rounds[k][-1]['fig_wall']:.2f} s, "
                           f"PDF {rounds[k][-1]['pdf_wall']:.2f} s", flush=True)
-            ab = pdf_ab({k: Path(v) / "report.html" for k, v in keeps.items()}, max(3, args.rounds)) \
-                if len(versions) == 2 else {}
+            ab = pdf_ab({k: Path(v) / "pdf_input.html" for k, v in keeps.items()}, versions,
+                        max(3, args.rounds)) if len(versions) == 2 else {}
             wholes = {k: _worker(src, config, "", whole=True) for k, src in versions.items()} if args.whole else {}
         finally:
             if base_dir is not None:
@@ -184,11 +209,14 @@ def main(argv=None) -> int:
             print(f"    {what:8s} per {'figure' if key == 'fig' else 'page'}: {rw:5.1f} x wall, {rc:5.1f} x CPU; "
                   f"stage total {b[f'{key}_wall'] / c[f'{key}_wall']:5.1f} x wall")
     if ab:
-        print(f"  PDF A/B in one process (WeasyPrint render + write of each version's report.html, "
+        print(f"  PDF A/B in one process (WeasyPrint render + write of each version's PDF input, "
               f"alternating, best of {max(3, args.rounds)}):")
         for k, m in ab.items():
-            print(f"    {k}: {m['cpu']:6.2f} s CPU = {m['cpu'] / m['pages']:.3f} s/page, {m['wall']:6.2f} s wall = "
-                  f"{m['wall'] / m['pages']:.3f} s/page ({m['pages']} pages)")
+            npg = m["pages"]
+            print(f"    {k}: {m['cpu']:6.2f} s CPU = {m['cpu'] / npg:.3f} s/page, {m['wall']:6.2f} s wall = "
+                  f"{m['wall'] / npg:.3f} s/page ({npg} pages); render {m['render_wall'] / npg:.3f} s/page "
+                  f"(CPU {m['render_cpu'] / npg:.3f}), write {m['write_wall'] / npg:.3f} s/page "
+                  f"(CPU {m['write_cpu'] / npg:.3f})")
         (kb, b), (_, c) = ab.items()
         print(f"    ratio per page: {(b['cpu'] / b['pages']) / (c['cpu'] / c['pages']):.1f} x CPU, "
               f"{(b['wall'] / b['pages']) / (c['wall'] / c['pages']):.1f} x wall")
