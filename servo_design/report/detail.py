@@ -251,15 +251,18 @@ def _locus_axes(ax, r: float, title: str) -> None:
 def fig_loci(result, d):
     """Root locus with open-loop poles and zeros and the closed-loop poles, a ζ / f_n grid: full view
     (left) and the view around the dominant closed-loop poles (right)."""
+    from matplotlib.collections import LineCollection
     fig, ((af, az),) = _figure("loci", 1, 2, 3.6)
     full, dom = [], []
     for c, L in d.loops.items():
         col = _color(result, c)
         R = L.rl_roots / (2 * np.pi)
         cl = L.cl_poles / (2 * np.pi)
+        branches = [np.column_stack([R[:, b].real, R[:, b].imag]) for b in range(R.shape[1])]
         for ax in (af, az):
-            for b in range(R.shape[1]):
-                ax.plot(R[:, b].real, R[:, b].imag, color=col, lw=1)
+            # one artist for all branches of a loop (a line each would be one draw call each)
+            ax.add_collection(LineCollection(branches, colors=col, linewidths=1.0, capstyle="projecting",
+                                             joinstyle="round"), autolim=False)
             pz = L.ol_poles / (2 * np.pi)
             zz = L.ol_zeros / (2 * np.pi)
             ax.plot(pz.real, pz.imag, "x", color=col, ms=6, mew=1.4)

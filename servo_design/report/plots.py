@@ -14,6 +14,7 @@ detail-point figures after the first skip creating axes and ticks.
 """
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from typing import Any
 from pathlib import Path
@@ -118,7 +119,8 @@ def _save_png(fig, path: Path) -> None:
     from PIL import Image
     fig.set_dpi(DPI)
     _fix_label_positions(fig)
-    fig.canvas.draw()
+    with _no_unused_ticklabel_boxes(fig):
+        fig.canvas.draw()
     w, h = fig.canvas.get_width_height(physical=True)
     rgb = Image.frombuffer("RGBA", (w, h), fig.canvas.buffer_rgba(), "raw", "RGBA", 0, 1).convert("RGB")
     rgb.save(path, format="PNG", dpi=(DPI, DPI), compress_level=PNG_COMPRESS)
@@ -139,6 +141,34 @@ def _fix_label_positions(fig) -> None:
             ax.xaxis.set_label_coords(0.5, -XLABEL_GAP / max(pos.height * h, 1e-3))
         if ax.yaxis.get_label_position() == "left" and ax.get_ylabel():
             ax.yaxis.set_label_coords(-YLABEL_GAP / max(pos.width * w, 1e-3), 0.5)
+
+
+@contextlib.contextmanager
+def _no_unused_ticklabel_boxes(fig):
+    """While drawing ``fig``: an axis measures its tick labels only to place an offset text below them.
+
+    matplotlib's ``Axis.draw`` measures every tick label (a text layout each, about 10 % of a
+    figure's drawing) for two uses: the axis label (placed at fixed coordinates here, see
+    :func:`_fix_label_positions`) and the offset text, which a y axis places above the axes
+    without them and an x axis needs only when there is one. Elsewhere (``get_tightbbox``) the
+    axes measure as usual.
+    """
+    from matplotlib.axis import Axis, XAxis
+    original = getattr(Axis, "_get_ticklabel_bboxes", None)
+    axes = [a for ax in fig.axes for a in (ax.xaxis, ax.yaxis)] if original is not None else []
+
+    def boxes(axis):
+        def get(ticks, renderer):
+            needs = (isinstance(axis, XAxis) and axis.major.formatter.get_offset()) or axis._autolabelpos
+            return original(axis, ticks, renderer) if needs else ([], [])
+        return get
+    for a in axes:
+        a._get_ticklabel_bboxes = boxes(a)
+    try:
+        yield
+    finally:
+        for a in axes:
+            a.__dict__.pop("_get_ticklabel_bboxes", None)
 
 
 def log_minor_ticks(ax) -> None:
