@@ -290,9 +290,19 @@ def _draw(job, figdir) -> FigureRef:
     return FigureRef(fid, section, title, f"figures/{name}", caption, point)
 
 
-def _draw_index(i_figdir):
-    i, figdir = i_figdir
-    return _draw(_JOBS[i], figdir)
+def _draw_indices(task):
+    indices, figdir = task
+    return [(i, _draw(_JOBS[i], figdir)) for i in indices]
+
+
+def worker_tasks(jobs) -> list[list[int]]:
+    """Job indices grouped into worker tasks: all figures drawn by the same function form one task
+    (so that one worker draws them, creating that figure's axes and ticks once, :func:`_figure`),
+    the largest tasks first, so that the two workers finish at about the same time."""
+    groups: dict = {}
+    for i, job in enumerate(jobs):
+        groups.setdefault(job[5], []).append(i)
+    return sorted(groups.values(), key=len, reverse=True)
 
 
 _JOBS: list = []
@@ -329,7 +339,9 @@ def make_figures(result, figdir: Path, workers: int | None = None) -> list[Figur
             try:
                 # workers die with this process: a kill -9 while drawing leaves none behind
                 with worker_pool(workers, "fork") as ex:
-                    return list(ex.map(_draw_index, [(i, str(figdir)) for i in range(len(jobs))]))
+                    drawn = dict(r for rs in ex.map(_draw_indices, [(t, str(figdir)) for t in worker_tasks(jobs)])
+                                 for r in rs)
+                    return [drawn[i] for i in range(len(jobs))]
             except (BrokenProcessPool, OSError):
                 pass  # e.g. no resources for a child: draw serially below
         return [_draw(j, figdir) for j in jobs]
