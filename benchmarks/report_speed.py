@@ -144,8 +144,11 @@ def _worker(src: Path, config: str, cache: str, out: str | None = None, whole: b
 
 
 def _best(rounds: list[dict]) -> dict:
+    """Best of the rounds of each time, and (``median_*``) their median."""
+    import statistics
     keys = ("fig_wall", "fig_cpu", "pdf_wall", "pdf_cpu")
-    return {**rounds[0], **{k: min(r[k] for r in rounds) for k in keys}}
+    return {**rounds[0], **{k: min(r[k] for r in rounds) for k in keys},
+            **{f"median_{k}": statistics.median(r[k] for r in rounds) for k in keys}}
 
 
 def _print(name: str, m: dict) -> None:
@@ -155,6 +158,8 @@ def _print(name: str, m: dict) -> None:
           f"(CPU {m['fig_cpu']:6.2f} s = {m['fig_cpu'] / nf:.3f} s/figure)")
     print(f"    PDF      {m['pdf_wall']:6.2f} s wall = {m['pdf_wall'] / npg:.3f} s/page   "
           f"(CPU {m['pdf_cpu']:6.2f} s = {m['pdf_cpu'] / npg:.3f} s/page)")
+    print(f"    medians: figures {m['median_fig_wall'] / nf:.3f} s/figure wall, {m['median_fig_cpu'] / nf:.3f} CPU; "
+          f"PDF {m['median_pdf_wall'] / npg:.3f} s/page wall, {m['median_pdf_cpu'] / npg:.3f} CPU")
 
 
 def main(argv=None) -> int:
@@ -196,7 +201,7 @@ def main(argv=None) -> int:
         finally:
             if base_dir is not None:
                 subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base_dir)])
-    print(f"{Path(config).name}: best of {args.rounds} round(s)")
+    print(f"{Path(config).name}: best of {args.rounds} round(s) (and their medians)")
     best = {k: _best(v) for k, v in rounds.items()}
     for k, m in best.items():
         _print(k, m)

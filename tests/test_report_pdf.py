@@ -1,4 +1,5 @@
-"""The PDF writer embeds suitable PNGs without re-encoding them, and every image still shows its pixels.
+"""The report's output speed-ups keep the output: the PDF writer embeds suitable PNGs without re-encoding them
+and every image still shows its pixels; the figure workers draw every figure once.
 
 Reference: the pixels Pillow decodes from each PNG file, against the pixels of the
 image in the written PDF as pypdf decodes them (a reader independent of the writer).
@@ -66,3 +67,21 @@ def test_pdf_images_keep_their_pixels_and_rgb_data_passes_through(tmp_path):
     raw = [s._data for s in images]                                   # the stream as stored in the file
     assert png_idat(pngs["rgb"]) in raw                               # the RGB PNG's IDAT, unchanged
     assert png_idat(pngs["grey"]) in raw
+
+
+def test_worker_tasks_keep_each_figure_function_in_one_task():
+    """Every figure is drawn exactly once; the figures of one function share a task; largest first."""
+    from servo_design.report.plots import worker_tasks
+
+    def f():
+        pass
+
+    def g():
+        pass
+
+    def h():
+        pass
+    jobs = [(f"j{i}", "s", "t", "c", None, fn, ()) for i, fn in enumerate([h, f, g, f, g, f, g, f])]
+    tasks = worker_tasks(jobs)
+    assert sorted(i for t in tasks for i in t) == list(range(len(jobs)))
+    assert tasks == [[1, 3, 5, 7], [2, 4, 6], [0]]

@@ -10,7 +10,11 @@ and :data:`DPI` pixels per inch (the stylesheet's ``image-resolution``).
 Speed: no layout engine (fixed margins in inches, :func:`_adjust`; titles at a
 fixed height), and a figure of the same kind and shape is reused within a
 process (:func:`_figure`: its axes and ticks stay, the data artists go), so the
-detail-point figures after the first skip creating axes and ticks.
+detail-point figures after the first skip creating axes and ticks; the two
+workers get the figures of one function as one task (:func:`worker_tasks`), so
+that each figure is built once; tick labels are measured only where a drawing
+needs it (:func:`_no_unused_ticklabel_boxes`). Text drawing (about a third of a
+figure's time, in matplotlib's Agg text rendering) is what remains.
 """
 from __future__ import annotations
 
