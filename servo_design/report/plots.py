@@ -10,10 +10,15 @@ and :data:`DPI` pixels per inch (the stylesheet's ``image-resolution``).
 Speed: no layout engine (fixed margins in inches, :func:`_adjust`; titles at a
 fixed height), and a figure of the same kind and shape is reused within a
 process (:func:`_figure`: its axes and ticks stay, the data artists go), so the
-detail-point figures after the first skip creating axes and ticks.
+detail-point figures after the first skip creating axes and ticks; the two
+workers get the figures of one function as one task (:func:`worker_tasks`), so
+that each figure is built once; tick labels are measured only where a drawing
+needs it (:func:`_no_unused_ticklabel_boxes`). Text drawing (about a third of a
+figure's time, in matplotlib's Agg text rendering) is what remains.
 """
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from typing import Any
 from pathlib import Path
@@ -118,7 +123,8 @@ def _save_png(fig, path: Path) -> None:
     from PIL import Image
     fig.set_dpi(DPI)
     _fix_label_positions(fig)
-    fig.canvas.draw()
+    with _no_unused_ticklabel_boxes(fig):
+        fig.canvas.draw()
     w, h = fig.canvas.get_width_height(physical=True)
     rgb = Image.frombuffer("RGBA", (w, h), fig.canvas.buffer_rgba(), "raw", "RGBA", 0, 1).convert("RGB")
     rgb.save(path, format="PNG", dpi=(DPI, DPI), compress_level=PNG_COMPRESS)
@@ -139,6 +145,34 @@ def _fix_label_positions(fig) -> None:
             ax.xaxis.set_label_coords(0.5, -XLABEL_GAP / max(pos.height * h, 1e-3))
         if ax.yaxis.get_label_position() == "left" and ax.get_ylabel():
             ax.yaxis.set_label_coords(-YLABEL_GAP / max(pos.width * w, 1e-3), 0.5)
+
+
+@contextlib.contextmanager
+def _no_unused_ticklabel_boxes(fig):
+    """While drawing ``fig``: an axis measures its tick labels only to place an offset text below them.
+
+    matplotlib's ``Axis.draw`` measures every tick label (a text layout each, about 10 % of a
+    figure's drawing) for two uses: the axis label (placed at fixed coordinates here, see
+    :func:`_fix_label_positions`) and the offset text, which a y axis places above the axes
+    without them and an x axis needs only when there is one. Elsewhere (``get_tightbbox``) the
+    axes measure as usual.
+    """
+    from matplotlib.axis import Axis, XAxis
+    original = getattr(Axis, "_get_ticklabel_bboxes", None)
+    axes = [a for ax in fig.axes for a in (ax.xaxis, ax.yaxis)] if original is not None else []
+
+    def boxes(axis):
+        def get(ticks, renderer):
+            needs = (isinstance(axis, XAxis) and axis.major.formatter.get_offset()) or axis._autolabelpos
+            return original(axis, ticks, renderer) if needs else ([], [])
+        return get
+    for a in axes:
+        a._get_ticklabel_bboxes = boxes(a)
+    try:
+        yield
+    finally:
+        for a in axes:
+            a.__dict__.pop("_get_ticklabel_bboxes", None)
 
 
 def log_minor_ticks(ax) -> None:
@@ -260,9 +294,19 @@ def _draw(job, figdir) -> FigureRef:
     return FigureRef(fid, section, title, f"figures/{name}", caption, point)
 
 
-def _draw_index(i_figdir):
-    i, figdir = i_figdir
-    return _draw(_JOBS[i], figdir)
+def _draw_indices(task):
+    indices, figdir = task
+    return [(i, _draw(_JOBS[i], figdir)) for i in indices]
+
+
+def worker_tasks(jobs) -> list[list[int]]:
+    """Job indices grouped into worker tasks: all figures drawn by the same function form one task
+    (so that one worker draws them, creating that figure's axes and ticks once, :func:`_figure`),
+    the largest tasks first, so that the two workers finish at about the same time."""
+    groups: dict = {}
+    for i, job in enumerate(jobs):
+        groups.setdefault(job[5], []).append(i)
+    return sorted(groups.values(), key=len, reverse=True)
 
 
 _JOBS: list = []
@@ -299,7 +343,9 @@ def make_figures(result, figdir: Path, workers: int | None = None) -> list[Figur
             try:
                 # workers die with this process: a kill -9 while drawing leaves none behind
                 with worker_pool(workers, "fork") as ex:
-                    return list(ex.map(_draw_index, [(i, str(figdir)) for i in range(len(jobs))]))
+                    drawn = dict(r for rs in ex.map(_draw_indices, [(t, str(figdir)) for t in worker_tasks(jobs)])
+                                 for r in rs)
+                    return [drawn[i] for i in range(len(jobs))]
             except (BrokenProcessPool, OSError):
                 pass  # e.g. no resources for a child: draw serially below
         return [_draw(j, figdir) for j in jobs]
