@@ -1,6 +1,6 @@
 """Writing a PDF with WeasyPrint, with the report's PNGs embedded as they are.
 
-WeasyPrint (up to at least 66) embeds a PNG by decoding it and encoding it
+WeasyPrint (checked on 70; tests/test_report_pdf.py notices a change) embeds a PNG by decoding it and encoding it
 again with Pillow at zlib's default level, only to keep the compressed pixel
 data (the IDAT chunks) as the PDF image stream (``/FlateDecode`` with the PNG
 predictors). For an 8-bit RGB or grey PNG without interlacing those chunks are
