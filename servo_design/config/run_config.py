@@ -51,7 +51,21 @@ class RunConfig:
         return [i * k + j for i, j in self.detail_pairs]
 
     def build_plant(self):
-        """The :class:`~servo_design.plant.HydraulicServoPlant` of this config."""
+        """The :class:`~servo_design.plant.HydraulicServoPlant` of this config.
+
+        The plant is frozen, so it is built once per set of components and shared: parsing, the
+        derived figures and a Monte-Carlo sample each asked for their own (1.5 ms of a 10 ms sample).
+        """
+        c = self.components
+        key = tuple(id(v) for v in c.values())
+        cached = self._extra.get("_plant")
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        plant = self._new_plant()
+        self._extra["_plant"] = (key, plant)
+        return plant
+
+    def _new_plant(self):
         from ..plant import HydraulicServoPlant, Lines
         c = self.components
         return HydraulicServoPlant(fluid=c["fluid"], supply=c["supply"], valve=c["valve"], cylinder=c["cylinder"],
