@@ -238,7 +238,8 @@ def figure_jobs(result) -> list[tuple]:
     from .families import fig_family_bode, fig_family_locus, fig_family_steps
     for c in result.controllers if result.loops else ():
         lab, n = clabel(c), sum(1 for p in result.points if c in (result.loops.get(p.index) or {}))
-        key = (f"Colour: x_p (colour bar); line style: the load (legend); thick red outline, drawn on top: a "
+        where = "θ" if result.is_motor else "x_p"
+        key = (f"Colour: {where} (colour bar); line style: the load (legend); thick red outline, drawn on top: a "
                f"point where {lab} fails the verdict.")
         jobs.append((f"family_{_safe(c)}_bode", "families", f"Open-loop Bode at every grid point: {lab}",
                      f"The loop L broken at the valve command at all {n} grid points. {key}", None,
