@@ -13,12 +13,11 @@ from typing import Any
 
 import numpy as np
 
+from ..verdict import SETTLING_BAND   # the settling band of the step figures: the verdict's
 from .plots import COLORS, _adjust, _figure, clabel, log_minor_ticks
 
 #: Damping ratios of the root-locus grid (rays from the origin).
 ZETA_GRID = (0.1, 0.2, 0.3, 0.5, 0.7, 0.9)
-#: Settling band of the step figures (fraction of the step; servo_design.verdict.SETTLING_BAND).
-SETTLING_BAND = 0.02
 
 
 def _num(v, digits: int = 3) -> str:

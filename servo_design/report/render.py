@@ -15,12 +15,10 @@ from typing import Any, Sequence
 
 import jinja2
 
+from ..results import CONTROLLER_LABELS  # one table of the labels (re-exported: render.CONTROLLER_LABELS)
 from .plant_summary import halves, plant_key_figures, unit_text, unstated_rows, unstated_sources
 
 TEMPLATES = Path(__file__).parent / "templates"
-
-CONTROLLER_LABELS = {"pid": "PID", "pi": "PI", "p": "P", "lqi": "LQI", "lqr": "LQR",
-                     "state_feedback": "State feedback"}
 
 
 def _env() -> jinja2.Environment:
@@ -169,7 +167,6 @@ def build_context(result, figures) -> dict[str, Any]:
         "grid_text": (f"{nx} {pos['plural'] if nx > 1 else pos['singular']} x {nl} "
                       f"{'load pressure' if result.load_axis == 'p_L' else 'load ' + load_name.split(' ')[1]}"
                       f"{'s' if nl > 1 else ''}"),
-        "positions_mm": [v * 1e3 for v in result.grid["positions"]],
         "pos": pos,
         "positions_disp": [v * pos["factor"] for v in result.grid["positions"]],
         "loads_disp": [v * load_unit[1] for v in result.grid["loads"]],
@@ -198,7 +195,6 @@ def _recovery_band_pct(result) -> float:
 def frequency_check_rows(result) -> list[dict[str, Any]]:
     """Rows of the report's linearization-check table, one per detail point with a check."""
     from ..analysis.frequency_check import FLAG_DB, FLAG_DEG
-    from ..results import CONTROLLER_LABELS
     rows = []
     for d in result.details:
         fc = getattr(d, "frequency_check", None)
@@ -247,7 +243,7 @@ def knob_rows(result) -> list[dict[str, Any]]:
 
 def control_laws(result) -> list[dict[str, str]]:
     """The control law of each controller as an equation, with its gains' units and sign conventions."""
-    from ..results import CONTROLLER_LABELS, gain_unit, is_tuning_knob
+    from ..results import gain_unit, is_tuning_knob
     from .plots import loop_signal
     sig, motor = loop_signal(result), bool(getattr(result, "is_motor", False))
     out = []
@@ -336,25 +332,28 @@ def _img_data(folder: Path, fref) -> str:
 def render_html(result, figures, folder: Path, inline: bool = True) -> str:
     """The report as one HTML string: self-contained (figures as data URLs), or with ``inline=False``
     linking the figures' files relative to ``folder``."""
-    env = _env()
-    css = (TEMPLATES / "report.css").read_text(encoding="utf-8")
+    return _render_variants(result, figures, folder, (inline,))[0]
+
+
+def _render_variants(result, figures, folder, inlines) -> list[str]:
+    """The report's HTML once per entry of ``inlines`` (see :func:`render_html`), from one context."""
     ctx = build_context(result, figures)
-    ctx["css"] = css
+    ctx["css"] = (TEMPLATES / "report.css").read_text(encoding="utf-8")
     ctx["folder"] = Path(folder)
-    if not inline:
-        ctx["img"] = lambda folder, fref: fref.file
-    return env.get_template("report.html.j2").render(**ctx)
+    template = _env().get_template("report.html.j2")
+    link = lambda folder, fref: fref.file  # noqa: E731
+    return [template.render(**(ctx if inline else {**ctx, "img": link})) for inline in inlines]
 
 
 def render_report(result, figures, folder: str | Path, formats: Sequence[str] = ("html", "pdf")) -> list[Path]:
     """Write report.html and/or report.pdf into ``folder``; return the written paths."""
     folder = Path(folder)
+    # the PDF links the PNG files: WeasyPrint parses the 5 MB of base64 of the inlined figures ~0.5 s slower
+    wanted = [(f, f == "html") for f in ("html", "pdf") if f in formats]
+    htmls = _render_variants(result, figures, folder, [inline for _, inline in wanted])
     out = []
-    if "html" in formats:
-        out += write_documents(render_html(result, figures, folder), folder, "report", ("html",))
-    if "pdf" in formats:
-        # the PDF links the PNG files: WeasyPrint parses the 5 MB of base64 of the inlined figures ~0.5 s slower
-        out += write_documents(render_html(result, figures, folder, inline=False), folder, "report", ("pdf",))
+    for (fmt, _), html in zip(wanted, htmls):
+        out += write_documents(html, folder, "report", (fmt,))
     return out
 
 
