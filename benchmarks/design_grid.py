@@ -56,7 +56,7 @@ def main(n: int = 20) -> None:
     print(f"total PID + LQI + margins (continuous and sampled): {total:.3f} s = {1e3 * total / n / n:.2f} ms/point "
           f"(target 0.5 s for 400 points: ratio {total / 0.5 * 400 / (n * n):.2f})")
     gd = design_grid(grid, specs, methods=("pid", "lqi"))
-    _versus_python_control(gd, grid, specs, times, counts, n)
+    _versus_python_control(gd, grid, times, counts, n)
     fine = linearize_grid(plant, np.linspace(xs[0], xs[-1], 2 * n - 1), load_pressures=np.linspace(pls[0], pls[-1], 2 * n - 1))
     t0 = time.perf_counter()
     rep = check_between_points(gd, fine, "pid")
@@ -74,7 +74,7 @@ class _Counting:
     """Counts the loops the design layer analyses, by wrapping its batched entry points.
 
     ``loops``: rows of L passed to a margins routine (one frequency response and its margins
-    each); ``steps``: step responses. Both count what the batched code computes, not candidates
+    each; an L passed on to a second routine right after counts once); ``steps``: step responses. Both count what the batched code computes, not candidates
     it never evaluates.
     """
 
@@ -82,6 +82,7 @@ class _Counting:
 
     def __enter__(self):
         self.counts = {"loops": 0, "steps": 0, "freqs": 0}
+        self._last = None   # the design layer hands one L to both margins routines: count it once
         self._saved = [(mod, name, getattr(mod, name)) for mod, name in self._WRAP]
         for mod, name, fun in self._saved:
             setattr(mod, name, self._wrap(name, fun))
@@ -93,9 +94,12 @@ class _Counting:
                 A, B = np.asarray(args[0]), np.asarray(args[1])
                 self.counts["steps"] += int(np.prod(A.shape[:-2])) * int(B.shape[-1])
             else:
-                L = np.asarray(args[1])
-                self.counts["loops"] += int(np.prod(L.shape[:-1]))
-                self.counts["freqs"] += int(np.prod(L.shape))
+                L = args[1]
+                if L is not self._last:
+                    self._last = L
+                    shape = np.shape(L)
+                    self.counts["loops"] += int(np.prod(shape[:-1]))
+                    self.counts["freqs"] += int(np.prod(shape))
             return fun(*args, **kw)
         return counted
 
@@ -104,7 +108,7 @@ class _Counting:
             setattr(mod, name, fun)
 
 
-def _python_control_costs(gd, grid, specs, method, idx, n_freq, n_t):
+def _python_control_costs(gd, grid, method, idx, n_freq, n_t):
     """Seconds per loop of python-control's frequency_response + stability_margins, and per step
     response, on the designed loops at grid points ``idx`` (scaled states, SI signals)."""
     t_fr = t_st = 0.0
@@ -132,7 +136,7 @@ def _python_control_costs(gd, grid, specs, method, idx, n_freq, n_t):
     return t_fr / len(idx), t_st / len(idx)
 
 
-def _versus_python_control(gd, grid, specs, times, counts, n, n_sub=4):
+def _versus_python_control(gd, grid, times, counts, n, n_sub=4):
     """Print the design layer's time against the same work priced at python-control's per-loop cost."""
     rng = np.random.default_rng(0)
     flat = rng.choice(n * n, size=min(n_sub, n * n), replace=False)
@@ -144,7 +148,7 @@ def _versus_python_control(gd, grid, specs, times, counts, n, n_sub=4):
     for method in ("pid", "lqi"):
         c = counts[method]
         n_freq = max(int(round(c["freqs"] / max(c["loops"], 1))), 2)
-        per_loop, per_step = _python_control_costs(gd, grid, specs, method, idx, n_freq, 600)
+        per_loop, per_step = _python_control_costs(gd, grid, method, idx, n_freq, 600)
         t_pc = c["loops"] * per_loop + c["steps"] * per_step
         ours, theirs = ours + times[method], theirs + t_pc
         print(f"  {method:4s}: {c['loops']} loops ({n_freq} frequencies each on average) + {c['steps']} steps "
