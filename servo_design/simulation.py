@@ -39,13 +39,13 @@ import numpy as np
 
 from .config import DESIGN_PARAMS, MAX_SIM_SAMPLES, ConfigError, RunConfig, parse_scenario, read_yaml, show
 from .datafiles import DataFileError, read_signals, write_signals
+from .sim.scenarios import SIGNAL_DISPLAY
 
 #: SI unit of the reference per controlled signal: (cylinder, motor).
 REFERENCE_UNITS = {"x_p": ("m", "rad"), "v_p": ("m/s", "rad/s"), "F_L": ("N", "N*m"), "p_L": ("Pa", "Pa"),
                    "u_v": ("", "")}
 #: Display unit and factor from SI per signal: (cylinder, motor).
-DISPLAY = {"x_p": (("mm", 1e3), ("deg", 180.0 / math.pi)), "v_p": (("mm/s", 1e3), ("rpm", 30.0 / math.pi)),
-           "F_L": (("kN", 1e-3), ("N m", 1.0)), "p_L": (("bar", 1e-5), ("bar", 1e-5)), "u_v": (("-", 1.0),) * 2}
+DISPLAY = SIGNAL_DISPLAY
 #: Figure files, in page order.
 FIGURES = ("position.png", "valve.png", "pressures.png", "following_error.png")
 

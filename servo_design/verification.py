@@ -115,15 +115,11 @@ def with_horizon(sc: dict, h: float, sample_time: float | None = None) -> dict:
     return sc
 
 
-#: Display unit and factor of a loop's controlled signal in failure texts (cylinder, motor).
-SIGNAL_DISPLAY = {"x_p": ("mm", 1e3), "v_p": ("mm/s", 1e3), "F_L": ("kN", 1e-3), "p_L": ("bar", 1e-5)}
-MOTOR_DISPLAY = {"x_p": ("deg", 180.0 / np.pi), "v_p": ("rpm", 30.0 / np.pi)}
-
-
 def judge(metrics, sc, label, specs, horizon, where, plant) -> list[Failure]:
     """:func:`servo_design.verdict.run_failures` with the loop signal's display unit."""
     sig = specs.controlled
-    unit = (MOTOR_DISPLAY.get(sig) if plant.is_motor else None) or SIGNAL_DISPLAY.get(sig, ("", 1.0))
+    from .sim.scenarios import SIGNAL_DISPLAY
+    unit = SIGNAL_DISPLAY[sig][bool(plant.is_motor)] if sig in SIGNAL_DISPLAY else ("", 1.0)
     return run_failures(metrics, sc, label, specs, horizon, where, unit)
 
 

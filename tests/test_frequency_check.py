@@ -15,7 +15,7 @@ import pytest
 import yaml
 
 import servo_design as sd
-from servo_design.analysis.frequency_check import FLAG_DB, check_text, frequency_check, sinestream
+from servo_design.analysis.frequency_check import FLAG_DB, N_FREQUENCIES, check_text, frequency_check, sinestream
 from servo_design.analysis.loops import design_at
 from servo_design.stages import design_points, grid_axes, point_entries, trim_and_linearize
 
@@ -43,7 +43,7 @@ def linear_axis():
 def test_sinestream_whole_periods_below_half_f_h():
     f, n = sinestream(42.0, 1e-3)
     assert np.all(f <= 0.5 * 42.0) and np.all(f >= 0.05 * 42.0 * 0.9)
-    assert np.allclose(f * n * 1e-3, 1.0) and 8 <= f.size <= 12
+    assert np.allclose(f * n * 1e-3, 1.0) and 8 <= f.size <= N_FREQUENCIES
 
 
 def test_linear_plant_matches_its_linearization(linear_axis):

@@ -14,9 +14,9 @@ comes from in the compiled code was not isolated).
 
 The equations are those of :mod:`servo_design.plant` (:func:`~servo_design.plant.plant_derivatives`,
 :func:`~servo_design.plant.plant_jacobian_entries`), term for term in the same order, so the right-hand
-side is the same to the last bit and the Jacobian to rounding; tests/test_simulate_parts.py holds them
-to that over all bulk-modulus models, hysteresis, end stops and the motor layout. A change of the
-plant equations must be made in both places (the test fails otherwise).
+side agrees to rounding (bit for bit on the default plant) and so does the Jacobian;
+tests/test_simulate_parts.py holds them to 1e-13 and 1e-12 over all bulk-modulus models, hysteresis,
+end stops and the motor layout. A change of the plant equations must be made in both places (the test fails otherwise).
 """
 from __future__ import annotations
 

@@ -444,6 +444,11 @@ def jsonable(v):
     return v
 
 
+#: Display unit and factor SI -> display of a loop signal: (cylinder, motor).
+SIGNAL_DISPLAY = {"x_p": (("mm", 1e3), ("deg", 180.0 / np.pi)), "v_p": (("mm/s", 1e3), ("rpm", 30.0 / np.pi)),
+                  "F_L": (("kN", 1e-3), ("N m", 1.0)), "p_L": (("bar", 1e-5), ("bar", 1e-5)),
+                  "u_v": (("-", 1.0),) * 2}
+
 #: Per scenario type (and motor flag): the label's words, the dict key, the factor SI -> display
 #: and the number format with its unit.
 _LABELS = {("step", True): ("step", "size", 180 / np.pi, "{:+.1f} deg"),
