@@ -24,6 +24,7 @@ from . import pid as _pid
 from .schedule import (GridDesign, _for_loop, _grid_data, _pad_pid, _pressure_signals, _trims, hp_corner,
                        method_grid, pressure_feedback_mats, pressure_row)
 from .specs import DesignSpecs
+from .statefeedback import tustin_inverse
 
 #: The gain keys of a given PID, as the designed PID's ``MethodGrid.gains`` names them.
 PID_GAINS = ("Kp", "Ki", "Kd", "Tf", "b", "c", "integral_cap", "K_pL", "w_hp")
@@ -179,22 +180,3 @@ def _ss_method(g, specs, given: GivenStateSpace):
     return method_grid(g, specs, "state_space", meas, {}, (A, B, C, D), g.u0.copy(), info, "tustin",
                            (Ad, Bd, Cd, Dd))
 
-
-def tustin_inverse(Ad, Bd, Cd, Dd, dt):
-    """The continuous (A, B, C, D) whose Tustin sampling (:func:`pid.discretize`) is (Ad, Bd, Cd, Dd).
-
-    A = (2/dt) (Ad - I) (Ad + I)^-1, and B, C, D undo the realisation of :func:`pid.discretize`
-    (Bd = (I - A dt/2)^-1 B dt, Cd = C (I - A dt/2)^-1, Dd = D + Cd B dt/2), so that sampling the
-    result gives the given matrices back (an eigenvalue of Ad at -1 has no continuous inverse).
-    """
-    Ad, Bd, Cd, Dd = (np.asarray(M_, float) for M_ in (Ad, Bd, Cd, Dd))
-    n = Ad.shape[-1]
-    if n == 0:
-        return Ad.copy(), Bd.copy(), Cd.copy(), Dd.copy()
-    eye = np.eye(n)
-    A = (2.0 / dt) * (Ad - eye) @ np.linalg.inv(Ad + eye)
-    Minv = eye - A * dt / 2                 # (I - A dt/2), the inverse of discretize's Minv
-    B = Minv @ Bd / dt
-    C = Cd @ Minv
-    D = Dd - C @ np.linalg.inv(Minv) @ B * (dt / 2)
-    return A, B, C, D

@@ -607,7 +607,16 @@ def discrete_observer_controller(Phi, Gam, Cm, ixp, Kx, Kq=None, kr=None, M=None
 
 
 def tustin_inverse(Ad, Bd, Cd, Dd, dt):
-    """Continuous (A, B, C, D) whose Tustin discretisation (:func:`pid.discretize`) is (Ad, Bd, Cd, Dd)."""
+    """The continuous (A, B, C, D) whose Tustin sampling (:func:`pid.discretize`) is (Ad, Bd, Cd, Dd).
+
+    A = (2/dt) (Ad - I) (Ad + I)^-1, and B, C, D undo the realisation of :func:`pid.discretize`
+    (Bd = (I - A dt/2)^-1 B dt, Cd = C (I - A dt/2)^-1, Dd = D + Cd B dt/2), so that sampling the
+    result gives the given matrices back (an eigenvalue of Ad at -1 has no continuous inverse).
+    ``I - A dt/2`` equals ``2 (Ad + I)^-1``, so one inverse serves A, B and C (no second
+    inversion of a matrix that is ill-conditioned when Ad has an eigenvalue near -1).
+    Works on stacks of matrices (leading axes).
+    """
+    Ad, Bd, Cd, Dd = (np.asarray(M_, float) for M_ in (Ad, Bd, Cd, Dd))
     n = Ad.shape[-1]
     if n == 0:
         return Ad.copy(), Bd.copy(), Cd.copy(), Dd.copy()
