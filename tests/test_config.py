@@ -64,6 +64,17 @@ def test_unit_noise_is_dropped():
     assert parse_quantity("36 mm", "m") == 0.036
 
 
+def test_loop_signals_are_the_design_loops():
+    """The config's loop table is the design's (kept apart so that reading a config loads no design)."""
+    from servo_design.config import LOOP_SIGNALS
+    from servo_design.design.specs import LOOPS, DesignSpecs, controlled_signal
+    assert LOOP_SIGNALS == LOOPS
+    assert controlled_signal("force", ("p_L",)) == "p_L"
+    assert controlled_signal("force", ("F_L", "p_L")) == "F_L"
+    for loop, sig in LOOPS.items():
+        assert DesignSpecs(loop=loop, measured=(sig,)).controlled == controlled_signal(loop, (sig,)) == sig
+
+
 # --- the example configs ------------------------------------------------------
 def test_examples_are_the_configs():
     """configs/*.yaml are byte copies of the packaged examples (init writes the latter)."""

@@ -106,8 +106,9 @@ SCENARIOS: dict[str, dict[str, tuple[ParamSpec, bool]]] = {
                  "duration": (_DUR, False), "position": (_POS, False)},
 }
 CONTROLLERS = ("pid", "pi", "p", "lqi", "lqr", "state_feedback")
-#: Loop -> the signal it controls (as servo_design.design.specs.LOOPS).
 LINE_SIDES = ("a", "b", "p", "t")
+#: Loop -> the signal it controls, the default design.measured (servo_design.design.specs.LOOPS,
+#: kept here so that reading a config needs no design package; tests/test_config.py holds them equal).
 LOOP_SIGNALS = {"position": "x_p", "velocity": "v_p", "force": "F_L", "pressure": "p_L"}
 #: Signals that may carry a loop's controlled quantity (force: the load cell F_L, or p_L as the simpler variant).
 LOOP_FEEDBACK = {"position": ("x_p",), "velocity": ("v_p",), "force": ("F_L", "p_L"), "pressure": ("p_L",)}

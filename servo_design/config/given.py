@@ -139,9 +139,7 @@ def resolve_given(entries: list, design: dict, motor: bool, source: str) -> tupl
 
 def _signal_unit(design: dict, motor: bool) -> str:
     from ..linearization import signal_unit
-    sig = {"position": "x_p", "velocity": "v_p", "force": "F_L", "pressure": "p_L"}[design["loop"]]
-    if design["loop"] == "force" and "F_L" not in design["measured"]:
-        sig = "p_L"
+    sig = _controlled(design)
     if motor and sig in ("x_p", "v_p"):
         return {"x_p": "rad", "v_p": "rad/s"}[sig]
     return signal_unit(sig)
@@ -328,10 +326,9 @@ def _state_space(e: dict, where: str, design: dict, source: str):
 
 
 def _controlled(design: dict) -> str:
-    loop = design["loop"]
-    if loop == "force":
-        return "F_L" if "F_L" in design["measured"] else "p_L"
-    return {"position": "x_p", "velocity": "v_p", "pressure": "p_L"}[loop]
+    """The controlled signal of the resolved ``design`` section (the rule of DesignSpecs.controlled)."""
+    from ..design.specs import controlled_signal
+    return controlled_signal(design["loop"], design["measured"])
 
 
 def _check_shapes(mats, m, path, pre, name):

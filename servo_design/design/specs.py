@@ -8,6 +8,8 @@ import numpy as np
 
 from ..analysis import LoopAnalysis
 
+#: Loop -> the signal it controls (a force loop: p_L when only that is measured, see
+#: :func:`controlled_signal`).
 LOOPS = {"position": "x_p", "velocity": "v_p", "force": "F_L", "pressure": "p_L"}
 #: Largest computation delay [samples] (a longer one is a slower sample time, not a delay).
 MAX_DELAY = 10
@@ -116,9 +118,19 @@ class DesignSpecs:
     @property
     def controlled(self) -> str:
         """Name of the controlled signal (force loop: F_L, or p_L when only that is measured)."""
-        if self.loop == "force" and "F_L" not in self.measured and "p_L" in self.measured:
-            return "p_L"
-        return LOOPS[self.loop]
+        return controlled_signal(self.loop, self.measured)
+
+
+def controlled_signal(loop: str, measured) -> str:
+    """The signal a ``loop`` controls with the ``measured`` signals: :data:`LOOPS`, but a force
+    loop without the load cell F_L and with p_L controls the load pressure p_L.
+
+    The one rule behind :attr:`DesignSpecs.controlled`, for the places that hold only the
+    config's (or a result's) ``loop`` and ``measured`` and no specs object.
+    """
+    if loop == "force" and "F_L" not in measured and "p_L" in measured:
+        return "p_L"
+    return LOOPS[loop]
 
 
 @dataclass

@@ -190,9 +190,8 @@ def _write_gains_csv(result: RunResult, path: Path) -> None:
 
 def _controlled(result: RunResult) -> str:
     """The loop's controlled signal (from the resolved design parameters)."""
-    from ..config import LOOP_SIGNALS
+    from ..design.specs import LOOPS, controlled_signal
     loop = ((result.parameters or {}).get("design") or {}).get("loop", "position")
     measured = ((result.parameters or {}).get("design") or {}).get("measured") or []
-    if loop == "force" and "F_L" not in measured and "p_L" in measured:
-        return "p_L"
-    return LOOP_SIGNALS.get(loop, "x_p")
+    # a result without a known loop (hand-made, older) reads as a position loop
+    return controlled_signal(loop, measured) if loop in LOOPS else "x_p"
