@@ -323,16 +323,13 @@ class RunResult:
         }
 
 
-#: SI unit of the loop signals a gain acts on (a motor: shaft angle and speed).
-_SIGNAL_UNITS = {"x_p": "m", "v_p": "m/s", "p_A": "Pa", "p_B": "Pa", "p_L": "Pa", "F_L": "N", "x_v": "-", "v_v": "1/s"}
-_MOTOR_UNITS = {"x_p": "rad", "v_p": "rad/s"}
 #: Units of tuning knobs that have one (the rest are dimensionless).
 _KNOB_UNITS = {"w_hp": "rad/s"}
 
 
 def _per(unit: str, extra: str = "") -> str:
     """``1/unit`` (times ``extra``), bracketed when ``unit`` is compound."""
-    u = f"({unit})" if "/" in unit or " " in unit else unit
+    u = f"({unit})" if any(c in unit for c in "/* ") else unit
     if extra:
         return f"1/({unit} {extra})"
     return "-" if unit == "-" else ("s" if unit == "1/s" else f"1/{u}")
@@ -353,7 +350,9 @@ def gain_unit(name: str, controlled: str = "x_p", motor: bool = False) -> str:
     like Kp; the pressure feedback ``K_pL`` [1/Pa]; tuning knobs are dimensionless except the
     high-pass corner ``w_hp`` [rad/s].
     """
-    units = {**_SIGNAL_UNITS, **(_MOTOR_UNITS if motor else {})}
+    from .linearization import OUTPUT_NAMES, signal_unit
+    # the signals a gain can act on are the measurable outputs; anything else has no unit here
+    units = {s: signal_unit(s, motor) for s in OUTPUT_NAMES}
     su = units.get(controlled, "SI")
     if is_tuning_knob(name):
         return _KNOB_UNITS.get(name, "-")
@@ -362,7 +361,7 @@ def gain_unit(name: str, controlled: str = "x_p", motor: bool = False) -> str:
     if name in ("Ki", "K_i"):
         return _per(su, "s")
     if name == "Kd":
-        return f"s/{su}" if "/" not in su else f"s/({su})"
+        return f"s/({su})" if any(c in su for c in "/* ") else f"s/{su}"
     if name == "Tf":
         return "s"
     if name == "K_pL":                  # the load-pressure feedback of a PID, whatever the loop

@@ -75,3 +75,13 @@ def test_motor_iosystems_carry_motor_units(motor):
     gd = schedulable(sd.design_grid(grid, cfg.design_specs(), ["pi"]), grid)
     K = sd.scheduled_iosystem(gd, "pi")
     assert K.signal_units["v_p"] == "rad/s" and K.signal_units["r"] == "rad/s"     # a speed loop's reference
+
+
+def test_gain_units_are_the_signal_units():
+    """Gain units come from linearization.signal_unit: a motor's angle, speed and torque too."""
+    from servo_design.results import gain_unit
+    assert [gain_unit(k, "x_p") for k in ("Kp", "Ki", "Kd", "K_v_p", "K_x_v", "K_v_v")] == \
+        ["1/m", "1/(m s)", "s/m", "1/(m/s)", "-", "s"]
+    assert [gain_unit(k, "x_p", True) for k in ("Kp", "K_v_p", "K_F_L")] == ["1/rad", "1/(rad/s)", "1/(N*m)"]
+    assert [gain_unit(k, "F_L", True) for k in ("Kp", "Ki", "Kd")] == ["1/(N*m)", "1/(N*m s)", "s/(N*m)"]
+    assert gain_unit("Kp", "F_L") == "1/N" and gain_unit("Kp", "unknown") == "1/SI"

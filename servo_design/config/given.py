@@ -139,10 +139,7 @@ def resolve_given(entries: list, design: dict, motor: bool, source: str) -> tupl
 
 def _signal_unit(design: dict, motor: bool) -> str:
     from ..linearization import signal_unit
-    sig = _controlled(design)
-    if motor and sig in ("x_p", "v_p"):
-        return {"x_p": "rad", "v_p": "rad/s"}[sig]
-    return signal_unit(sig)
+    return signal_unit(_controlled(design), motor)
 
 
 def gain_unit(key: str, u: str, y: str) -> str:
