@@ -55,28 +55,48 @@ def verify_all(plant, lin, points, loops, controllers, designs, scheduled, scena
                 longer = quiet_loop(lin, designs[c], p.grid_index, c, specs_obj, horizon=longest)
                 loop = loop if longer is None else dc_replace(loop, step_t=longer.step_t, step_y=longer.step_y,
                                                              force_step_y=longer.force_step_y)
-            for sc in scenarios:
-                h = run_horizon(specs_obj, lin_ts, sc)
-                try:
-                    tr = simulate_point(plant, ctrl, with_horizon(sc, h, specs_obj.sample_time), p, loop, c,
-                                        sensor=sensor, signal=specs_obj.controlled, horizon=h,
-                                        recovery_band=specs_obj.load_step_recovery_band)
-                    fails = judge(tr.metrics, sc, tr.label, specs_obj, h, "nonlinear", plant)
+            for sc, tr, fails, exc in judged_runs(plant, ctrl, scenarios, p, loop, c, lin_ts, specs_obj, sensor,
+                                                  "nonlinear", prog):
+                if exc is None:
                     runs.append(VerificationRun(p.index, c, tr.scenario, tr.label, tr.metrics, tr.signal,
                                                 failures=[f.as_dict() for f in fails]))
                     if traces is not None:
                         traces.setdefault(p.index, []).append(tr)
-                except Exception as exc:
-                    text = (f"nonlinear {scenario_label(sc, plant.is_motor)}: the run failed "
-                            f"({type(exc).__name__}: {exc})")
-                    warnings.append(f"The nonlinear {scenario_label(sc, plant.is_motor)} with {CONTROLLER_LABELS.get(c, c)} at "
-                                    f"point {p.index} failed ({type(exc).__name__}: {exc}); that run fails the "
-                                    f"verdict.")
-                    runs.append(VerificationRun(p.index, c, sc.get("type", "?"), scenario_label(sc, plant.is_motor),
-                                                {"solver_failed": True}, specs_obj.controlled,
-                                                failures=[Failure("nonlinear", text).as_dict()]))
-                prog.advance()
+                    continue
+                text = (f"nonlinear {scenario_label(sc, plant.is_motor)}: the run failed "
+                        f"({type(exc).__name__}: {exc})")
+                warnings.append(f"The nonlinear {scenario_label(sc, plant.is_motor)} with {CONTROLLER_LABELS.get(c, c)} at "
+                                f"point {p.index} failed ({type(exc).__name__}: {exc}); that run fails the "
+                                f"verdict.")
+                runs.append(VerificationRun(p.index, c, sc.get("type", "?"), scenario_label(sc, plant.is_motor),
+                                            {"solver_failed": True}, specs_obj.controlled,
+                                            failures=[Failure("nonlinear", text).as_dict()]))
     return runs
+
+
+def judged_runs(plant, ctrl, scenarios, p: PointEntry, loop: LoopData | None, c: str, lin_ts: float | None,
+                specs_obj, sensor, where: str, prog, trace_label: bool = True):
+    """Each scenario with controller ``ctrl`` at point ``p`` on the nonlinear plant, judged.
+
+    Every run lasts :func:`run_horizon` after its event and is judged by :func:`judge` with
+    ``where`` leading its failure texts, under the trace's label (``trace_label``) or the
+    scenario's own (:func:`scenario_label` of the plant). Yields ``(sc, trace, failures, None)``,
+    or ``(sc, None, None, exc)`` when the run (or its judging) raised; advances ``prog`` once a
+    scenario, after the caller has taken its item.
+    """
+    for sc in scenarios:
+        h = run_horizon(specs_obj, lin_ts, sc)
+        try:
+            tr = simulate_point(plant, ctrl, with_horizon(sc, h, specs_obj.sample_time), p, loop, c,
+                                sensor=sensor, signal=specs_obj.controlled, horizon=h,
+                                recovery_band=specs_obj.load_step_recovery_band)
+            label = tr.label if trace_label else scenario_label(sc, plant.is_motor)
+            fails = judge(tr.metrics, sc, label, specs_obj, h, where, plant)
+        except Exception as exc:
+            yield sc, None, None, exc
+        else:
+            yield sc, tr, fails, None
+        prog.advance()
 
 
 def linear_settling(p: PointEntry, c: str) -> float | None:
@@ -164,23 +184,16 @@ def verify_midpoints(plant, fine, grid_shape, controllers, scheduled, scenarios,
                 continue
             ts = [linear_settling(by_ij[ij], c) for ij in nb if ij in by_ij]
             lin_ts = None if any(v is None for v in ts) or not ts else max(ts)
-            for sc in scenarios:
-                h = run_horizon(specs_obj, lin_ts, sc)
+            for sc, tr, fails, exc in judged_runs(plant, ctrl, scenarios, q, None, c, lin_ts, specs_obj, sensor,
+                                                  f"schedule: nonlinear at {where},", prog, trace_label=False):
                 label = scenario_label(sc, plant.is_motor)
-                try:
-                    tr = simulate_point(plant, ctrl, with_horizon(sc, h, specs_obj.sample_time), q, None, c,
-                                        sensor=sensor, signal=specs_obj.controlled, horizon=h,
-                                        recovery_band=specs_obj.load_step_recovery_band)
-                    fails = judge(tr.metrics, sc, label, specs_obj, h, f"schedule: nonlinear at {where},", plant)
-                    metrics = tr.metrics
-                except Exception as exc:
+                if exc is not None:
                     fails = [Failure("schedule", f"schedule: nonlinear at {where}, {label}: the run failed "
                                                  f"({type(exc).__name__}: {exc})")]
-                    metrics = {"solver_failed": True}
+                metrics = tr.metrics if exc is None else {"solver_failed": True}
                 out.append(MidpointRun((a, b), [by_ij[ij].index for ij in nb if ij in by_ij], q.x_p, q.p_L,
                                        q.F_ext, c, sc.get("type", "?"), label, metrics,
                                        [f.as_dict() for f in fails]))
-                prog.advance()
     return out
 
 
