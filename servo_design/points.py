@@ -134,6 +134,25 @@ def detail_reasons(indices: list[int], points: list[PointEntry], controllers: li
     return out
 
 
+def refined_point(fine, ab: tuple[int, int]) -> PointEntry:
+    """The operating point of refined-grid index ``ab`` as a (design-less) :class:`PointEntry`
+    (``fine``: :func:`servo_design.stages.refined_grid`; index -1, not a grid point)."""
+    a, b = ab
+    ops = fine.ops
+    return PointEntry(index=-1, grid_index=(a, b), x_p=float(ops.x_p[a, b]), p_L=float(ops.p_L[a, b]),
+                      p_A=float(ops.p_A[a, b]), p_B=float(ops.p_B[a, b]), x_v=float(ops.x_v[a, b]),
+                      F_ext=float(ops.F_ext[a, b]), natural_frequency_hz=float("nan"), damping_ratio=float("nan"),
+                      poles=np.zeros(0), valve_coefficients={})
+
+
+def refined_label(fine, ab: tuple[int, int], plant=None) -> str:
+    """Label of refined-grid index ``ab`` in the verdict's texts: :func:`point_label` of its
+    operating point without the ``#index: `` ("x_p = 150.0 mm, p_L = -12.5 bar")."""
+    if fine is None:
+        return f"refined point {tuple(ab)}"
+    return point_label(refined_point(fine, ab), "p_L", plant).split(": ", 1)[-1]
+
+
 def point_label(p: PointEntry, load_axis: str, plant=None) -> str:
     """Human label of a point in engineering units (``plant`` a motor: load torque; with an
     environment spring: the force on it at rest, F_L)."""

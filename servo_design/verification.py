@@ -162,7 +162,7 @@ def verify_midpoints(plant, fine, grid_shape, controllers, scheduled, scenarios,
     longest horizon of the neighbouring grid points; each failure is a "schedule" failure of
     every neighbour (:func:`servo_design.verdict.neighbours`).
     """
-    from .points import point_label
+    from .points import refined_label, refined_point
     if fine is None:
         return []
     out: list[MidpointRun] = []
@@ -170,14 +170,10 @@ def verify_midpoints(plant, fine, grid_shape, controllers, scheduled, scenarios,
     n1, n2 = np.shape(ops.x_p)[:2]
     by_ij = {p.grid_index: p for p in points}
     mids = [(a, b) for a in range(n1) for b in range(n2) if a % 2 or b % 2]
-    load_axis = "p_L"
     for a, b in mids:
         nb = neighbours((a, b), grid_shape)
-        q = PointEntry(index=-1, grid_index=(a, b), x_p=float(ops.x_p[a, b]), p_L=float(ops.p_L[a, b]),
-                       p_A=float(ops.p_A[a, b]), p_B=float(ops.p_B[a, b]), x_v=float(ops.x_v[a, b]),
-                       F_ext=float(ops.F_ext[a, b]), natural_frequency_hz=float("nan"), damping_ratio=float("nan"),
-                       poles=np.zeros(0), valve_coefficients={})
-        where = point_label(q, load_axis, plant).split(": ", 1)[-1]
+        q = refined_point(fine, (a, b))
+        where = refined_label(fine, (a, b), plant)
         for c in controllers:
             ctrl = scheduled.get(c)
             if ctrl is None:

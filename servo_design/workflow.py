@@ -29,7 +29,7 @@ from .analysis.frequency_check import check_details
 from .analysis.loops import loop_data, spec_rows
 from .analysis.plant_figures import derived_figures, parameter_table, physics_curves
 from .outputs.write import write_outputs
-from .points import DETAIL_CAP, MANY_DETAILS, detail_reasons, point_label, select_detail_points
+from .points import DETAIL_CAP, MANY_DETAILS, detail_reasons, point_label, refined_label, select_detail_points
 from .progress import Progress, StageTimer
 from .results import CONTROLLER_LABELS, DetailPoint, RunResult, dedupe
 from .sim.scenarios import sensor_from_config
@@ -205,7 +205,7 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
         local_checks(plant, lin, designs, points, controllers, warnings, prog)
 
     assemble(points, controllers, runs, mids, between, (positions.size, loads.size),
-             lambda ab: _refined_label(fine, ab, plant))
+             lambda ab: refined_label(fine, ab, plant))
     warnings += trace_warnings(runs)
     warnings += _spec_warnings(points, controllers)
     details, rule = (_detail_points(config, positions, loads, load_axis, points, controllers, loops, traces, plant,
@@ -314,17 +314,6 @@ def _spec_warnings(points, controllers) -> list[str]:
                            f"points ({short_list([p.index for p in fails])}), e.g. {texts[0]}. The summary "
                            f"gives the worst value, results.json every item (failed_specs).")
     return out
-
-
-def _refined_label(fine, ab, plant) -> str:
-    """The operating point of refined-grid index ``ab`` ("x_p = 150.0 mm, p_L = -12.5 bar")."""
-    if fine is None:
-        return f"refined point {tuple(ab)}"
-    a, b = ab
-    pl = float(fine.ops.p_L[a, b]) / 1e5
-    if plant.is_motor:
-        return f"p_L = {pl:.1f} bar"
-    return f"x_p = {float(fine.ops.x_p[a, b]) * 1e3:.1f} mm, p_L = {pl:.1f} bar"
 
 
 # =============================================================================

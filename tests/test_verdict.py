@@ -263,3 +263,16 @@ def test_the_run_judges_load_steps_with_the_configured_band(tmp_path):
     outside = np.flatnonzero(dev > 0.25 * dev.max())
     assert 0 < outside[-1] < dev.size - 1      # it leaves the band and comes back before the end
     assert tr.metrics["load_recovery_time_s"] == t[k + outside[-1] + 1] - t[k]
+
+
+def test_refined_label_is_the_point_label():
+    """A refined-grid point is labelled once (points.refined_label), for the linear and the nonlinear
+    schedule texts alike: the grid points' label of its operating point, without the index."""
+    from types import SimpleNamespace
+    from servo_design.points import refined_label
+    ops = SimpleNamespace(**{k: np.array([[0.15, 0.2]]) if k == "x_p" else np.array([[-12.5e5, 3e5]])
+                             for k in ("x_p", "p_L", "p_A", "p_B", "x_v", "F_ext")})
+    fine = SimpleNamespace(ops=ops)
+    assert refined_label(fine, (0, 0)) == "x_p = 150.0 mm, p_L = -12.5 bar"
+    assert refined_label(fine, (0, 1), SimpleNamespace(is_motor=True)) == "p_L = 3.0 bar"
+    assert refined_label(None, (1, 2)) == "refined point (1, 2)"
