@@ -54,6 +54,14 @@ def test_linear_plant_matches_its_linearization(linear_axis):
     assert fc.frequencies_hz.max() <= 0.5 * p.natural_frequency_hz
 
 
+def test_given_trim_is_the_simulators(linear_axis):
+    """The workflow hands the grid's trim (x0) to the check instead of trimming again: the same run."""
+    plant, lin, p, ctrl = linear_axis
+    a = frequency_check(plant, lin, p, ctrl, "x_p", amplitude=0.002)
+    b = frequency_check(plant, lin, p, ctrl, "x_p", amplitude=0.002, x0=lin.ops.x[tuple(p.grid_index)])
+    assert b.as_dict() == a.as_dict()
+
+
 def test_wrong_linear_model_is_flagged(linear_axis):
     plant, lin, p, ctrl = linear_axis
     wrong = copy.deepcopy(lin)

@@ -186,7 +186,7 @@ def correlate(y, u, windows) -> np.ndarray:
 
 def frequency_check(plant, lin, point: PointEntry, controller, signal: str = "x_p", *,
                     amplitude: float = AMPLITUDE, n_frequencies: int = N_FREQUENCIES,
-                    f_h: float | None = None) -> FrequencyCheck:
+                    f_h: float | None = None, x0=None) -> FrequencyCheck:
     """Sinestream check of the linear plant at ``point`` against the nonlinear plant.
 
     Parameters
@@ -205,6 +205,10 @@ def frequency_check(plant, lin, point: PointEntry, controller, signal: str = "x_
         Valve-command amplitude of every sine [-].
     f_h : float, optional
         Hydraulic natural frequency [Hz]; default ``point.natural_frequency_hz``.
+    x0 : array_like (n_states,), optional
+        The point's trimmed state (the operating point ``lin`` was linearized at, e.g.
+        ``lin.ops.x[point.grid_index]``); default: trimmed again by the simulator
+        (:func:`servo_design.sim.closed_loop.rest_state`).
 
     Returns
     -------
@@ -225,7 +229,7 @@ def frequency_check(plant, lin, point: PointEntry, controller, signal: str = "x_
     t = np.arange(d.size) * T
     sc = SampledScenario(duration=float(t[-1]), start=float(point.x_p), signal="u_v",
                          load_force=float(point.F_ext - plant.load.force), times=tuple(t), values=tuple(d))
-    res = simulate(plant, ctrl, sc)
+    res = simulate(plant, ctrl, sc, x0=x0)
     if res.info.get("solver_failed") or len(res.t) < t.size:
         raise RuntimeError(f"point {point.index}: the sinestream run failed ({res.info.get('message')})")
     est = correlate(np.asarray(res.signal(signal), float), np.asarray(res.u, float), windows)
@@ -271,7 +275,8 @@ def check_details(plant, lin, details, points, designs, controllers, signal: str
         for c in controllers:
             try:
                 ctrl = design_at(designs[c], p.grid_index, c).controller
-                dp.frequency_check = frequency_check(plant, lin, p, ctrl, signal)
+                dp.frequency_check = frequency_check(plant, lin, p, ctrl, signal,
+                                                     x0=lin.ops.x[tuple(p.grid_index)])
                 dp.frequency_check.controller = c
             except Exception as exc:  # noqa: BLE001 - one point's failed check must not end the run: report it
                 out.append(f"Linearization check at {where}: the sinestream with the {c} design could not be "
