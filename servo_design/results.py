@@ -342,6 +342,13 @@ def is_tuning_knob(name: str) -> bool:
     return name in TUNING_KNOBS
 
 
+def split_knobs(table: dict) -> tuple[dict, dict]:
+    """``table`` (name -> value, e.g. a schedule or a design's gains) split into the gains of the
+    law and the tuning knobs (:func:`is_tuning_knob`), each in the table's order."""
+    knobs = {n: v for n, v in table.items() if is_tuning_knob(n)}
+    return {n: v for n, v in table.items() if n not in knobs}, knobs
+
+
 def gain_unit(name: str, controlled: str = "x_p", motor: bool = False) -> str:
     """SI unit of a gain or tuning knob from its name; the valve command u_v is dimensionless.
 

@@ -112,15 +112,8 @@ def fig_bode(result, d):
                 text = f"GM {gm:+.2f} dB" if gm is not None else "GM n/a"
                 mag_labels.append((fx, mg, f"{text} at {_num(fx)} Hz", col))
     am.axhline(0, color="k", lw=0.8)
-    mags = np.concatenate([L.mag_db for L in d.loops.values()])
-    am.set_ylim(max(np.nanmin(mags), -100) - 5, min(np.nanmax(mags), 80) + 5)
-    phs = np.concatenate([L.phase_deg for L in d.loops.values()])
-    lo, hi = max(np.nanmin(phs), -630) - 10, min(np.nanmax(phs), 90) + 10
-    for level in np.arange(-900, 181, 360):          # every -180 deg (mod 360) branch inside the view
-        if lo <= level <= hi:
-            ap.axhline(level, color="k", lw=0.8)
-    ap.set_yticks(np.arange(-900, 181, 90))
-    ap.set_ylim(lo, hi)
+    bode_view(am, ap, np.concatenate([L.mag_db for L in d.loops.values()]),
+              np.concatenate([L.phase_deg for L in d.loops.values()]))
     am.set_ylabel("magnitude |L| [dB]")
     ap.set_ylabel("phase [deg]")
     ap.set_xlabel("frequency [Hz]")
@@ -136,6 +129,19 @@ def fig_bode(result, d):
     place_labels(am, mag_labels)
     place_labels(ap, ph_labels)
     return fig
+
+
+def bode_view(am, ap, mags, phases) -> None:
+    """The y-views of a Bode of L: magnitude (``am``) over ``mags`` within -100 ... 80 dB, phase
+    (``ap``) over ``phases`` within -630 ... 90 deg, each with a margin; a line at every -180 deg
+    (mod 360) branch inside the phase view, ticks every 90 deg."""
+    am.set_ylim(max(np.nanmin(mags), -100) - 5, min(np.nanmax(mags), 80) + 5)
+    lo, hi = max(np.nanmin(phases), -630) - 10, min(np.nanmax(phases), 90) + 10
+    for level in np.arange(-900, 181, 360):
+        if lo <= level <= hi:
+            ap.axhline(level, color="k", lw=0.8)
+    ap.set_yticks(np.arange(-900, 181, 90))
+    ap.set_ylim(lo, hi)
 
 
 def fig_sensitivity(result, d):
@@ -247,6 +253,20 @@ def _locus_axes(ax, r: float, title: str) -> None:
     ax.grid(False)
 
 
+def locus_views(af, az, full: list, dom: list, title_full: str, title_dominant: str) -> None:
+    """The two views of a root-locus figure with their ζ / f_n grids: ``af`` holding every pole of
+    ``full`` (arrays [Hz]; 15 % beyond the farthest), ``az`` the largest of the dominant radii
+    ``dom`` (:func:`dominant_radius`), never beyond the full view."""
+    pts = np.concatenate(full) if full else np.array([1 + 1j])
+    pts = pts[np.isfinite(pts)]
+    r = float(np.max(np.abs(pts))) * 1.15 if pts.size else 1.0
+    rd = min(max(dom) if dom else r, r)
+    zeta_grid(af, r)
+    zeta_grid(az, rd)
+    _locus_axes(af, r, title_full)
+    _locus_axes(az, rd, title_dominant)
+
+
 def fig_loci(result, d):
     """Root locus with open-loop poles and zeros and the closed-loop poles, a ζ / f_n grid: full view
     (left) and the view around the dominant closed-loop poles (right)."""
@@ -270,14 +290,7 @@ def fig_loci(result, d):
             ax.plot(cl.real, cl.imag, "o", color=col, ms=4, zorder=5)
         full += [L.ol_poles / (2 * np.pi), cl]
         dom.append(dominant_radius(cl, L.ol_zeros / (2 * np.pi)))
-    pts = np.concatenate(full) if full else np.array([1 + 1j])
-    pts = pts[np.isfinite(pts)]
-    r = float(np.max(np.abs(pts))) * 1.15 if pts.size else 1.0
-    rd = min(max(dom) if dom else r, r)
-    zeta_grid(af, r)
-    zeta_grid(az, rd)
-    _locus_axes(af, r, "Root locus, full view")
-    _locus_axes(az, rd, "Around the dominant closed-loop poles")
+    locus_views(af, az, full, dom, "Root locus, full view", "Around the dominant closed-loop poles")
     from matplotlib.lines import Line2D
     handles = [Line2D([], [], color=_color(result, c), lw=1.5, label=clabel(c)) for c in d.loops]
     handles += [Line2D([], [], color="0.3", ls="none", marker="x", ms=6, mew=1.4, label="open-loop pole"),

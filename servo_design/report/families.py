@@ -94,6 +94,7 @@ def _fig_key_layout(fig, key_w: float = 1.45):
 
 def fig_family_bode(result, c):
     """Bode of L at every grid point of controller ``c``."""
+    from .detail import bode_view
     fig, ((am,), (ap,)) = _figure("fam_bode", 2, 1, 4.0, sharex=True)
     mem = members(result, c)
     mags = [np.column_stack([L.freq_hz, L.mag_db]) for _, L, *_ in mem]
@@ -108,14 +109,8 @@ def fig_family_bode(result, c):
     am.set_xlim(f.min(), f.max())
     log_minor_ticks(am)
     mg = np.concatenate([L.mag_db for _, L, *_ in mem]) if mem else np.array([-1.0, 1.0])
-    am.set_ylim(max(np.nanmin(mg), -100) - 5, min(np.nanmax(mg), 80) + 5)
     ph = np.concatenate([L.phase_deg for _, L, *_ in mem]) if mem else np.array([-180.0, 0.0])
-    lo, hi = max(np.nanmin(ph), -630) - 10, min(np.nanmax(ph), 90) + 10
-    for level in np.arange(-900, 181, 360):
-        if lo <= level <= hi:
-            ap.axhline(level, color="k", lw=0.8)
-    ap.set_yticks(np.arange(-900, 181, 90))
-    ap.set_ylim(lo, hi)
+    bode_view(am, ap, mg, ph)
     am.axhline(0, color="k", lw=0.8)
     am.set_ylabel("magnitude |L| [dB]")
     ap.set_ylabel("phase [deg]")
@@ -129,7 +124,7 @@ def fig_family_bode(result, c):
 def fig_family_locus(result, c):
     """Root loci and closed-loop poles of controller ``c`` at every grid point: full view and the view
     around the dominant poles, with the ζ / f_n grid."""
-    from .detail import _locus_axes, dominant_radius, zeta_grid
+    from .detail import dominant_radius, locus_views
     fig, ((af, az),) = _figure("fam_locus", 1, 2, 3.5)
     mem = members(result, c)
     branches, bfail, bcol, bsty = [], [], [], []
@@ -150,14 +145,7 @@ def fig_family_locus(result, c):
             cl = L.cl_poles / (2 * np.pi)
             ax.plot(cl.real, cl.imag, ls="none", marker=MARKERS[j % len(MARKERS)], ms=5.5 if bad else 4,
                     mfc=col, mec=FAIL if bad else col, mew=1.0 if bad else 0.5, zorder=6 if bad else 5)
-    pts = np.concatenate(full) if full else np.array([1 + 1j])
-    pts = pts[np.isfinite(pts)]
-    r = float(np.max(np.abs(pts))) * 1.15 if pts.size else 1.0
-    rd = min(max(dom) if dom else r, r)
-    zeta_grid(af, r)
-    zeta_grid(az, rd)
-    _locus_axes(af, r, f"{clabel(c)}: root loci, full view")
-    _locus_axes(az, rd, "dominant poles (markers: k = 1)")
+    locus_views(af, az, full, dom, f"{clabel(c)}: root loci, full view", "dominant poles (markers: k = 1)")
     _adjust(fig, l=0.6, r=1.6, b=0.5, t=0.3, wspace=0.35)
     _key(fig, result, _fig_key_layout(fig), sum(m[2] for m in mem), markers=True)
     return fig

@@ -224,33 +224,30 @@ def knob_rows(result) -> list[dict[str, Any]]:
     """Per controller and tuning knob: unit, meaning and the range over the grid (not gains of the law)."""
     import numpy as np
 
-    from ..results import gain_unit, is_tuning_knob
-    from .plots import loop_signal
-    sig, motor = loop_signal(result), bool(getattr(result, "is_motor", False))
+    from ..results import split_knobs
+    from .plots import _gain_unit
     rows = []
     for c in result.controllers:
-        for name, tab in (result.schedules.get(c) or {}).items():
-            if not is_tuning_knob(name):
-                continue
+        for name, tab in split_knobs(result.schedules.get(c) or {})[1].items():
             v = np.asarray(tab, float)
             v = v[np.isfinite(v)]
             lo, hi = (float(v.min()), float(v.max())) if v.size else (math.nan, math.nan)
             rng = "n/a" if not v.size else (f"{lo:.4g}" if lo == hi else f"{lo:.4g} … {hi:.4g}")
-            rows.append({"controller": c, "name": name, "unit": gain_unit(name, sig, motor), "range": rng,
+            rows.append({"controller": c, "name": name, "unit": _gain_unit(name, result), "range": rng,
                          "meaning": KNOB_MEANINGS.get(name, "")})
     return rows
 
 
 def control_laws(result) -> list[dict[str, str]]:
     """The control law of each controller as an equation, with its gains' units and sign conventions."""
-    from ..results import gain_unit, is_tuning_knob
-    from .plots import loop_signal
+    from ..results import split_knobs
+    from .plots import _gain_unit, loop_signal
     sig, motor = loop_signal(result), bool(getattr(result, "is_motor", False))
     out = []
     for c in result.controllers:
         tab = result.schedules.get(c) or {}
-        names = [n for n in tab if not is_tuning_knob(n)]
-        units = ", ".join(f"{n} [{gain_unit(n, sig, motor)}]" for n in names)
+        names = list(split_knobs(tab)[0])
+        units = ", ".join(f"{n} [{_gain_unit(n, result)}]" for n in names)
         if "Kp" in tab:
             law = ("u_v = u_v0 + Kp (b r − y) + Ki ∫(r − y) dt + Kd s/(Tf s + 1) (c r − y)"
                    + (" − K_pL s/(s + w_hp) p_L" if "K_pL" in tab else ""))
