@@ -184,6 +184,7 @@ def test_gains_csv_matches_results_json(done):
 
 def test_loop_data_is_consistent(done):
     res, _ = done
+    assert res.details and all("pid" in d.loops for d in res.details)
     for d in res.details:
         L = d.loops["pid"]
         ts = res.points[d.index].designs["pid"].step["settling_time_s"]
@@ -198,10 +199,11 @@ def test_loop_data_is_consistent(done):
             for z in L.cl_poles:
                 assert np.min(np.abs(L.rl_roots[k1] - z)) <= 1e-6 * max(abs(z), 1.0)
         # |T_ry| is 3 dB below its low-frequency value at the design's bandwidth (the -3 dB definition)
+        # (every detail point's PID has both: a missing one fails here instead of skipping the check)
         bw = res.points[d.index].designs["pid"].bandwidth_hz
-        if bw is not None and L.cl_mag_db is not None:
-            assert np.interp(np.log(bw), np.log(L.freq_hz), L.cl_mag_db) == pytest.approx(
-                L.cl_mag_db[0] - 20 * np.log10(np.sqrt(2)), abs=0.1)
+        assert bw is not None and L.cl_mag_db is not None, (d.index, bw, L.cl_mag_db is None)
+        assert np.interp(np.log(bw), np.log(L.freq_hz), L.cl_mag_db) == pytest.approx(
+            L.cl_mag_db[0] - 20 * np.log10(np.sqrt(2)), abs=0.1)
         # the Bode data cross 0 dB where the analysis says the crossover is
         if L.crossover_hz is not None:
             assert np.interp(np.log(L.crossover_hz), np.log(L.freq_hz), L.mag_db) == pytest.approx(0.0, abs=0.3)
