@@ -40,16 +40,18 @@ def _linear_grid(cfg, plant):
 
 def nominal_design(cfg) -> NominalDesign:
     """Design every configured controller on the nominal plant and schedule it."""
-    from .stages import design_points, schedule_design
+    from .stages import config_corners, design_points, grid_axes, schedule_design
     from .analysis.loops import design_at
     plant = cfg.build_plant()
     lin = _linear_grid(cfg, plant)
+    positions, axis, loads = grid_axes(cfg)
+    corners = config_corners(cfg, plant, positions, loads, axis)        # designed as the run designs
     specs = cfg.design_specs()
     n_x, n_p = lin.A.shape[:2]
     local, ctrl, methods = {}, {}, []
     for m in cfg.controllers:
         try:
-            gd = design_points(lin, specs, m)
+            gd = design_points(lin, specs, m, corners=corners)
             local[m] = {(i, j): _plain_design(design_at(gd, (i, j), m), specs) for i in range(n_x) for j in range(n_p)}
             ctrl[m] = dataclasses.replace(schedule_design(gd, m, plant), info={})
             methods.append(m)

@@ -73,11 +73,27 @@ def trim_and_linearize(plant, positions, loads, load_axis):
     return linearize_grid(plant, positions, outputs=("x_p",), **kw)
 
 
-def design_points(lin, specs, method, given=None):
+def corner_grids(plant, positions, loads, load_axis, box) -> list:
+    """The plants at the corners of the robustness box (analysis.robust), each trimmed and linearized
+    at the grid's operating points: ``[(corner, LinearGrid), ...]`` (empty for an empty box)."""
+    from .analysis import robust
+    return [(c, trim_and_linearize(robust.perturbed_plant(plant, c), positions, loads, load_axis))
+            for c in robust.box_corners(box)]
+
+
+def config_corners(config, plant, positions, loads, load_axis) -> list:
+    """:func:`corner_grids` of the config's robustness box (``design.robustness``; empty: none)."""
+    box = dict(getattr(config, "robustness", None) or {})
+    return corner_grids(plant, positions, loads, load_axis, box) if any(v > 0 for v in box.values()) else []
+
+
+def design_points(lin, specs, method, given=None, corners=()):
     """Designs of ``method`` at every grid point, as an object with ``point(ij, method)``.
 
     ``given`` (:mod:`servo_design.design.given`): the user's controller named ``method``,
     analysed and checked on the grid like a designed one instead of being designed.
+    ``corners`` (:func:`corner_grids`): the robustness box's plants, which a designed P/PI/PID
+    keeps its margins on (:func:`servo_design.design.design_grid`, ``robust``).
     """
     if given is not None:
         from .design.given import given_grid
@@ -86,31 +102,34 @@ def design_points(lin, specs, method, given=None):
         from .design.schedule import design_grid
     except ImportError:
         return _PointwiseDesign(lin, specs, method)
-    return _GridDesignPoints(design_grid(lin, specs, [method]), method, lin, specs)
+    return _GridDesignPoints(design_grid(lin, specs, [method], robust=[g for _, g in corners] or None), method, lin,
+                             specs)
 
 
-def robustness_check(designs, plant, positions, loads, load_axis, box, controllers) -> dict:
+def robustness_check(designs, plant, positions, loads, load_axis, box, controllers, corners=None) -> dict:
     """Every design's sampled loop at the corners of the robustness box (analysis.robust).
 
-    Each corner plant is trimmed and linearized once at the grid's operating points; every
-    controller's fixed designs close their sampled loops on it. The failures of the worst
+    Each corner plant is trimmed and linearized once at the grid's operating points (or taken from
+    ``corners``, :func:`corner_grids`); every controller's fixed designs close their sampled loops on it. The failures of the worst
     corners join each point's verdict (``failed``); returns per controller the
     :class:`~servo_design.analysis.robust.RobustResult` (also kept as ``designs[c].robust``).
     """
     from .analysis import robust
     from .design.schedule import sampled_margins_on
-    corners = robust.box_corners(box)
     todo = [c for c in controllers if isinstance(designs.get(c), _GridDesignPoints)]
+    if corners is None:
+        corners = corner_grids(plant, positions, loads, load_axis, box) if todo else []
+    corners = list(corners)
     if not corners or not todo:
         return {}
     per = {c: [] for c in todo}
-    for corner in corners:
-        lin_k = trim_and_linearize(robust.perturbed_plant(plant, corner), positions, loads, load_axis)
+    for _, lin_k in corners:
         for c in todo:
             per[c].append(sampled_margins_on(designs[c].gd, lin_k, c))
     out = {}
     for c in todo:
-        res = robust.RobustResult(box=dict(box), corners=corners, margins=per[c], motor=plant.motor is not None)
+        res = robust.RobustResult(box=dict(box), corners=[k for k, _ in corners], margins=per[c],
+                                  motor=plant.motor is not None)
         d = designs[c]
         for ij in list(d.mg.failed):          # a repeated check replaces the earlier one
             d.mg.failed[ij] = [f for f in d.mg.failed[ij] if not f.startswith(robust.PREFIX)]
@@ -143,7 +162,8 @@ def scheduled_controller(config, method: str, plant=None):
     positions, load_axis, loads = grid_axes(config)
     lin = trim_and_linearize(plant, positions, loads, load_axis)
     given = getattr(config, "given_controllers", {}).get(method)
-    return schedule_design(design_points(lin, config.design_specs(), method, given), method, plant)
+    corners = config_corners(config, plant, positions, loads, load_axis) if given is None else []
+    return schedule_design(design_points(lin, config.design_specs(), method, given, corners), method, plant)
 
 
 #: Time constant of the p_L scheduling filter, in units of 1/omega_c (the slowest crossover over

@@ -34,7 +34,7 @@ from .progress import Progress, StageTimer
 from .results import CONTROLLER_LABELS, DetailPoint, RunResult, dedupe
 from .sim.scenarios import sensor_from_config
 from .stages import (check_between, controller_exports, design_points, gain_tables, point_entries, refined_grid,
-                     robustness_check, schedule_design, trim_and_linearize, grid_axes)
+                     robustness_check, schedule_design, trim_and_linearize, grid_axes, config_corners)
 from .verdict import CATEGORIES, STEP_TYPES, assemble
 from .verification import local_checks, short_list, trace_warnings, verify_all, verify_midpoints
 
@@ -126,12 +126,17 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
     specs_obj = config.design_specs()
     spec_table = spec_rows(specs_obj)
     controllers = list(config.controllers)
+    box = dict(getattr(config, "robustness", None) or {})
+    prog.stage("Robustness corners", total=1)
+    with timer("robustness"):
+        corners = config_corners(config, plant, positions, loads, load_axis)
+    prog.done()
     prog.stage("Design controllers", total=len(controllers))
     designs = {}
     with timer("design"):
         for c in controllers:
             try:
-                designs[c] = design_points(lin, specs_obj, c, getattr(config, "given_controllers", {}).get(c))
+                designs[c] = design_points(lin, specs_obj, c, getattr(config, "given_controllers", {}).get(c), corners)
             except Exception as exc:  # one failed method must not kill the run: report it
                 warnings.append(f"The {CONTROLLER_LABELS.get(c, c)} design failed at every grid point ({type(exc).__name__}: {exc}); "
                                 f"the report shows the other controllers only.")
@@ -140,12 +145,9 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
     if not controllers:
         raise RuntimeError("no controller design succeeded: " + "; ".join(warnings))
 
-    box = dict(getattr(config, "robustness", None) or {})
-    if any(v > 0 for v in box.values()):
-        prog.stage("Robustness corners", total=1)
+    if corners:
         with timer("robustness"):
-            robustness_check(designs, plant, positions, loads, load_axis, box, controllers)
-        prog.done()
+            robustness_check(designs, plant, positions, loads, load_axis, box, controllers, corners)
 
     points = point_entries(plant, lin, designs, controllers, load_axis)
 

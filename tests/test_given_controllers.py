@@ -105,6 +105,12 @@ def small_industrial(controllers) -> dict:
     return d
 
 
+def grid_axes_of(cfg):
+    """(positions, loads, load axis) of a config, in corner_grids' argument order."""
+    pos, axis, loads = grid_axes(cfg)
+    return pos, loads, axis
+
+
 @pytest.fixture(scope="module")
 def designed():
     from servo_design.design.schedule import design_grid
@@ -112,7 +118,10 @@ def designed():
     plant = cfg.build_plant()
     pos, axis, loads = grid_axes(cfg)
     lin = trim_and_linearize(plant, pos, loads, axis)
-    return cfg, lin, design_grid(lin, cfg.design_specs(), ["pid"])
+    # as the run designs it: robust over the box's corner plants
+    from servo_design.stages import corner_grids
+    corners = [g for _, g in corner_grids(plant, pos, loads, axis, dict(cfg.robustness))]
+    return cfg, lin, design_grid(lin, cfg.design_specs(), ["pid"], robust=corners)
 
 
 def test_pid_table_reproduces_designed_verdict(designed):
@@ -129,7 +138,9 @@ def test_pid_table_reproduces_designed_verdict(designed):
     assert r.controllers == ["pid", "site_table"]
     for p in r.points:
         a, b = p.designs["pid"], p.designs["site_table"]
-        assert (a.meets_specs, a.failed_specs) == (b.meets_specs, b.failed_specs)
+        # between-point texts name their controller ("scheduled pid", "scheduled site_table")
+        same = [f.replace("scheduled site_table", "scheduled pid") for f in b.failed_specs]
+        assert (a.meets_specs, a.failed_specs) == (b.meets_specs, same)
         for k in ("gain_margin_db", "phase_margin_deg", "crossover_hz", "bandwidth_hz"):
             assert getattr(b, k) == pytest.approx(getattr(a, k), rel=1e-9), k
         for k in ("gain_margin_db", "phase_margin_deg"):
@@ -155,7 +166,9 @@ def test_state_space_round_trip(designed, tmp_path, fmt):
     from servo_design.outputs.export import controller_arrays
     from servo_design.stages import schedule_design
     cfg0, lin, gd = designed
-    dp = design_points(lin, cfg0.design_specs(), "pid")
+    from servo_design.stages import corner_grids
+    corners = corner_grids(cfg0.build_plant(), *grid_axes_of(cfg0), dict(cfg0.robustness))
+    dp = design_points(lin, cfg0.design_specs(), "pid", corners=corners)
     arrays = controller_arrays("pid", gd["pid"], schedule_design(dp, "pid"), cfg0.design["sample_time"], 1.0)
     f = tmp_path / f"ctrl.{fmt}"
     if fmt == "npz":

@@ -171,3 +171,48 @@ def test_config_keys():
                        ("robustness: {mass: 100 %}", "design.robustness.mass")):
         with pytest.raises(ConfigError, match=where.replace(".", r"\.")):
             load_config_text(text.replace("design:\n", f"design:\n  {bad}\n", 1))
+
+
+def test_designed_pid_keeps_its_margins_at_every_corner(plant):
+    """Designed with the corner plants of the default box (design_grid ``robust``), the PID's sampled
+    loop keeps stability, |PM|, |GM_dB| and Ms at every corner; designed on the nominal plant alone it
+    does not (the negative control: this test can fail). Stability at each corner is confirmed
+    independently: python-control's closed-loop poles of the ZOH corner plant with the exported sampled
+    law (delay states included). design_point reproduces the robust grid design of a point alone.
+    Time budget: about 15 s (two-point grid, 8 corners)."""
+    from servo_design.design.griddata import _grid_data, _meas_rows
+    from servo_design.design.schedule import design_point
+    from servo_design.stages import corner_grids
+    pos, loads = np.array([0.1, 0.4]), np.array([0.0])
+    lin = _lin(plant, pos, loads)
+    specs = DesignSpecs(measured=("x_p", "p_A", "p_B"), phase_margin=60.0, gain_margin=6.0, sensitivity_peak=2.0,
+                        bandwidth=3.0, overshoot=0.05, settling_time=0.3, sample_time=1e-3)
+    box = {"bulk_modulus": 0.3, "mass": 0.2, "valve_frequency": 0.2}
+    corners = corner_grids(plant, pos, loads, "p_L", box)
+    assert len(corners) == 8
+
+    def corner_failures(d):
+        res = robust.RobustResult(box=box, corners=[c for c, _ in corners],
+                                  margins=[sampled_margins_on(d.gd, g, "pid") for _, g in corners])
+        return robust.robust_verdict(res, specs)
+    nominal = design_points(lin, specs, "pid")
+    assert corner_failures(nominal), "the nominal design was expected to fail a corner (negative control)"
+    robust_d = design_points(lin, specs, "pid", corners=corners)
+    assert corner_failures(robust_d) == {}
+    mg = robust_d.mg
+    dt = specs.sample_time
+    for _, g_c in corners:
+        g = _grid_data(g_c)
+        T = np.diag(g.scales)
+        Cm = _meas_rows(g, ("x_p", "p_A", "p_B")) @ T
+        for i in range(pos.size):
+            A = np.linalg.solve(T, g.A[i, 0] @ T)
+            B = g.B[i, 0][:, :1] / g.scales[:, None]
+            G = ct.c2d(ct.ss(A, B, Cm, 0), dt, "zoh")
+            K = ct.ss(mg.Ad[i, 0], mg.Bd[i, 0][:, 1:], mg.Cd[i, 0], mg.Dd[i, 0][:, 1:], dt)
+            poles = ct.poles(ct.feedback(-ct.series(G, K), 1))
+            assert np.max(np.abs(poles)) < 1.0
+    one = design_point(lin, 1, 0, specs, "pid", neighbours=mg.neighbour_gains(1, 0),
+                       robust=[g for _, g in corners])
+    for k in ("Kp", "Ki", "K_pL", "w_hp"):
+        assert np.isclose(float(one.gains[k][0, 0]), float(mg.gains[k][1, 0]), rtol=1e-9, atol=0), k

@@ -25,8 +25,9 @@ MAX_RESONANCES = 12
 STEP_OVERSHOOT_SHARE = 0.8
 
 
-def _omega_grid(poles, dt=None):
-    """Per-point frequency grids (n_pts, N_BASE + 2 N_RES), see :func:`analysis.frequency_grid`."""
+def _omega_grid(poles, dt=None, with_base=True):
+    """Per-point frequency grids (n_pts, N_BASE + 2 N_RES), see :func:`analysis.frequency_grid`;
+    without ``with_base`` only the points clustered at the lightly damped poles (n_pts, 2 N_RES)."""
     n_pts = poles.shape[0]
     top = np.max(np.abs(poles), axis=-1) * 30.0
     if dt:
@@ -45,7 +46,7 @@ def _omega_grid(poles, dt=None):
         ok = np.isfinite(wn) & (z < 0.5) & (wn < top)
         cl = wn[:, None] * np.exp(np.linspace(-4, 4, N_RES)[None, :] * np.maximum(z, 1e-4)[:, None])
         res.append(np.where(ok[:, None], cl, base[:, :N_RES]))
-    return np.sort(np.concatenate([base] + res, axis=-1), axis=-1)
+    return np.sort(np.concatenate(([base] if with_base else []) + res, axis=-1), axis=-1)
 
 
 def _modal(A, B):
@@ -189,15 +190,46 @@ def _subgrid(g: _GridData, idx) -> _GridData:
     return dataclasses.replace(g, A=f(g.A), B=f(g.B), x0=f(g.x0), u0=f(g.u0), omega_h=f(g.omega_h))
 
 
+def _stacked(grids) -> _GridData:
+    """Grids of one shape (n1, n2) as one grid (k n1, n2): one batched analysis for all of them."""
+    import dataclasses
+    cat = lambda name: np.concatenate([getattr(h, name) for h in grids], axis=0)  # noqa: E731
+    return dataclasses.replace(grids[0], A=cat("A"), B=cat("B"), x0=cat("x0"), u0=cat("u0"), omega_h=cat("omega_h"))
+
+
+def robust_ok(robust, mats_d, meas, specs, idx) -> np.ndarray:
+    """Per point of ``idx`` whether the sampled loops ``mats_d`` (delay included) keep the margin specs
+    (stable, |PM|, |GM_dB|, Ms, no tolerance) on every perturbed grid of ``robust``: the verdict's
+    robustness rule (:func:`servo_design.analysis.robust.robust_verdict`), one batched analysis per
+    state count."""
+    k = idx.size
+    ok = np.ones(k, bool)
+    pick = lambda M_: M_.reshape((M_.shape[0] * M_.shape[1],) + M_.shape[2:])[idx][:, None]  # noqa: E731
+    for shape in dict.fromkeys(h.A.shape for h in robust):
+        group = [h for h in robust if h.A.shape == shape]
+        big = _stacked([_subgrid(h, idx) for h in group])
+        rep_ = lambda M_: np.concatenate([pick(M_)] * len(group), axis=0)  # noqa: E731
+        mm = _analyze_batch(big, *(rep_(M_) for M_ in mats_d), meas, meas.index(specs.controlled),
+                            dt=specs.sample_time)
+        good = (mm["stable"] & (np.abs(mm["pm"]) >= specs.phase_margin) & (np.abs(mm["gm"]) >= specs.gain_margin)
+                & (mm["ms"] <= specs.sensitivity_peak))
+        ok &= np.all(good.reshape(len(group), k), axis=0)
+    return ok
+
+
 def _check_candidate(g: _GridData, mats, mats_d, meas, specs, idx, step_horizon=None, fast=None,
-                     settling_limit=None, settling_band=0.02):
-    """Exact check of one candidate design at the points ``idx``: (ok, okbw, full, pm, overshoot).
+                     settling_limit=None, settling_band=0.02, robust=()):
+    """Exact check of one candidate design at the points ``idx``:
+    (ok, okbw, full, pm, overshoot, okstep, bandwidth).
 
     ``ok``: stable with |PM|, |GM_dB| and Ms met (no tolerance), continuous and sampled;
     ``okbw``: also the bandwidth (+10 %); ``full``: also, with ``step_horizon`` [s], the
     step overshoot (within STEP_OVERSHOOT_SHARE of the spec) and settling time (the spec, or
     ``settling_limit`` [s] per point without one) into ``settling_band`` of the step (the verdict's
     2 %, or less to leave room for the nonlinear plant). ``fast`` [s]: the span sampled densely.
+    ``robust``: perturbed grids on which ``ok`` also needs the sampled margins (:func:`robust_ok`).
+    ``okstep``: ``ok`` and the step specs met (the bandwidth perhaps not); ``bandwidth`` [rad/s] the
+    lower of the continuous and sampled loops'.
     """
     sub = _subgrid(g, idx)
     k = idx.size
@@ -207,6 +239,7 @@ def _check_candidate(g: _GridData, mats, mats_d, meas, specs, idx, step_horizon=
     ok = np.ones(k, bool)
     full = np.ones(k, bool)
     pm = np.full(k, np.inf)
+    bw = np.full(k, np.inf)
     mats_d = with_computation_delay(*mats_d, specs.computation_delay)      # the sampled law as it runs
     for mm in (_analyze_batch(sub, *(pick(M_) for M_ in mats), meas, ictl),
                _analyze_batch(sub, *(pick(M_) for M_ in mats_d), meas, ictl, dt=specs.sample_time)):
@@ -218,20 +251,29 @@ def _check_candidate(g: _GridData, mats, mats_d, meas, specs, idx, step_horizon=
         if specs.bandwidth is not None:
             full &= mm["bw"].reshape(k) >= 1.1 * 2 * np.pi * specs.bandwidth
         pm = np.minimum(pm, np.where(st, pm_k, -np.inf))
+        bw = np.minimum(bw, mm["bw"].reshape(k))
+    ok &= robust_ok(robust, mats_d, meas, specs, idx)
     full &= ok
     okbw = full.copy()
     ov = np.full(k, np.nan)
-    if step_horizon is not None and np.any(okbw):
+    step = np.zeros(k, bool)
+    if step_horizon is not None and np.any(ok):
+        # the step of every candidate keeping the margins, with or without the bandwidth: where none
+        # reaches the bandwidth, one meeting the step specs ranks first (:func:`smoothing.tiers`)
         fig = _step_batch(sub, *(M_.reshape((M_.shape[0] * M_.shape[1],) + M_.shape[2:])[idx] for M_ in mats), meas,
                           np.broadcast_to(step_horizon, (k,)), None if fast is None else np.broadcast_to(fast, (k,)),
                           controlled=specs.controlled, band=settling_band)
-        ov = fig["overshoot"]
+        ov = np.where(ok, fig["overshoot"], np.nan)
+        step = ok.copy()
         if specs.overshoot is not None:
-            full &= ov <= STEP_OVERSHOOT_SHARE * specs.overshoot
+            step &= fig["overshoot"] <= STEP_OVERSHOOT_SHARE * specs.overshoot
         ts_max = specs.settling_time if specs.settling_time is not None else settling_limit
         if ts_max is not None:
-            full &= fig["settling_time"] <= np.broadcast_to(ts_max, (k,))
-    return ok, okbw, full, pm, ov
+            step &= fig["settling_time"] <= np.broadcast_to(ts_max, (k,))
+        full &= step
+    elif step_horizon is None:
+        step = ok.copy()
+    return ok, okbw, full, pm, ov, step, bw
 
 
 def _sequential_pick(n_cand, evaluate, N):
@@ -252,7 +294,7 @@ def _sequential_pick(n_cand, evaluate, N):
         idx = np.nonzero(pick < 0)[0]
         if idx.size == 0:
             break
-        ok, okbw, full, pm, ov = evaluate(k, idx)
+        ok, okbw, full, pm, ov = evaluate(k, idx)[:5]
         ok_t[k, idx], bw_t[k, idx], pm_t[k, idx] = ok, okbw, pm
         ov_t[k, idx] = np.where(np.isfinite(ov), ov, 1e6 + k)       # unknown: keep the order
         pick[idx[full]] = k
@@ -276,8 +318,9 @@ def _choose(n_cand, evaluate, shape, gains_of, neighbours=None):
     N = int(np.prod(shape))
     every = np.arange(N)
     masks = [evaluate(k, every) for k in range(n_cand)]
-    t = _sm.tiers(*(np.stack([m_[q] for m_ in masks]) for q in range(3)))
-    fb = _sm.fallback_score(t, np.stack([m_[4] for m_ in masks]), np.stack([m_[3] for m_ in masks]))
+    t = _sm.tiers(*(np.stack([m_[q] for m_ in masks]) for q in (0, 1, 2, 5)))
+    fb = _sm.fallback_score(t, np.stack([m_[4] for m_ in masks]), np.stack([m_[3] for m_ in masks]),
+                            np.stack([m_[6] for m_ in masks]))
     if neighbours is None:
         return _sm.smooth_pick(t, gains_of, shape, fallback=fb)
     if N != 1:

@@ -18,6 +18,8 @@ exact and the target phase margin is met to rounding.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .. import analysis as an
@@ -149,7 +151,7 @@ def _stable_candidates(swing, plant_poles, kind, wd, omega):
 
 
 def _evaluate(omega, P, ph, specs, kind, cand, plant_poles, light=False, L_extra=None, w_filter_max=None,
-              beta=None, s_ctrl=None, cont=None, clamp=False):
+              beta=None, s_ctrl=None, cont=None, clamp=False, robust=()):
     """Candidates ``cand`` (n_pts, n_c grid indices) as crossovers: gains, margins, feasibility.
 
     ``L_extra`` (n_pts, n_w): a fixed inner feedback path added to the loop broken at the
@@ -159,13 +161,17 @@ def _evaluate(omega, P, ph, specs, kind, cand, plant_poles, light=False, L_extra
     ``s_ctrl`` (n_pts, n_w): where the controller is evaluated (``j w`` by default; for a
     Tustin controller ``j (2/T) tan(w T/2)``, with the hold in ``P``/``L_extra``: the sampled
     loop); ``cont = (P_c, L_extra_c)``: the continuous loop a candidate must meet the
-    specs on as well.
+    specs on as well. ``robust``: perturbed plants (:class:`RobustPlant`, on the same grid) the
+    candidate, its gains fixed by the nominal crossover conditions, must meet the margin specs
+    on as well (stable, |PM|, |GM_dB|, Ms): the robustness box of the verdict.
     """
     wc = np.take_along_axis(omega, cand, -1)
     sc = 1j * omega if s_ctrl is None else s_ctrl
     wcc = np.take_along_axis(sc, cand, -1).imag
     Pc = np.take_along_axis(P, cand, -1)
-    phi_c = np.radians(-180.0 + specs.phase_margin) - np.take_along_axis(ph, cand, -1)
+    target = np.asarray(getattr(specs, "phase_margin_target", specs.phase_margin), float)
+    target = target.reshape(target.shape + (1,) * (cand.ndim - target.ndim)) if target.ndim else target
+    phi_c = np.radians(-180.0 + target) - np.take_along_axis(ph, cand, -1)
     phi_c = np.mod(phi_c + np.pi, 2 * np.pi) - np.pi
     if kind == "p":
         phi_c = np.zeros_like(phi_c)
@@ -200,11 +206,52 @@ def _evaluate(omega, P, ph, specs, kind, cand, plant_poles, light=False, L_extra
     viol = np.where(bad, 1e9, _violation(m, specs))
     if stable is not None:
         viol = np.where(stable, viol, 1e9)
+    for rp in robust:
+        # only the candidates still feasible are checked on the next plant (the others stay out)
+        pt, cd = np.nonzero(feas)
+        if pt.size == 0:
+            break
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            s_q = np.broadcast_to(sc, P.shape)[pt]
+            L_q = K[pt, cd, None] * shape_response(wi[pt, cd, None], wd[pt, cd, None], s_q) * rp.P[pt]
+            if rp.L_extra is not None:
+                L_q = L_q * (1.0 + rp.L_extra[pt]) + rp.L_extra[pt]
+            om_q = np.broadcast_to(omega, P.shape)[pt]
+            m_q = an.margins_light(om_q, L_q)
+        st_q = _stable_candidates(m_q["swing"][:, None], np.atleast_2d(rp.poles)[pt], kind,
+                                  np.broadcast_to(wd, feas.shape)[pt, cd][:, None], om_q[:, None, :])[:, 0]
+        ok_q = _feasible(m_q, specs, stable=st_q)
+        feas[pt, cd] = ok_q
+        viol[pt, cd] = np.maximum(viol[pt, cd], np.where(st_q, _violation(m_q, specs), 1e9))
     return {"wc": wc, "K": K, "wi": wi, "wd": wd, "m": m, "feas": feas, "viol": viol}
 
 
+@dataclass(frozen=True)
+class RobustPlant:
+    """A perturbed plant as the grid tuner sees it, on the nominal plant's frequency grid.
+
+    Attributes
+    ----------
+    P : ndarray (n_pts, n_w)
+        Outer plant (inner pressure loop closed, hold and delay included), as ``P`` of
+        :func:`tune_bisect`.
+    L_extra : ndarray (n_pts, n_w) or None
+        Its inner pressure loop at the valve, as ``L_extra``.
+    poles : ndarray (n_pts, n)
+        Its open-loop poles (without the inner loop), for the Nyquist test.
+    """
+
+    P: np.ndarray
+    L_extra: np.ndarray | None
+    poles: np.ndarray
+
+    def rows(self, idx) -> "RobustPlant":
+        """The same plant at the points ``idx`` (an index array or a mask)."""
+        return RobustPlant(self.P[idx], None if self.L_extra is None else self.L_extra[idx], self.poles[idx])
+
+
 def tune_bisect(omega, P, specs: DesignSpecs, kind="pid", plant_poles=None, iters=None, L_extra=None,
-                w_filter_max=None, beta=None, s_ctrl=None, cont=None, clamp=False):
+                w_filter_max=None, beta=None, s_ctrl=None, cont=None, clamp=False, robust=()):
     """Fast tuner for grids: bisection on the crossover index, one candidate per step.
 
     Assumes what holds for these loops: the crossovers meeting the specs form an
@@ -213,29 +260,22 @@ def tune_bisect(omega, P, specs: DesignSpecs, kind="pid", plant_poles=None, iter
     candidates (least violation). Returns the dict of :func:`tune_batch`.
     ``L_extra`` and ``w_filter_max``: see :func:`_evaluate` (``plant_poles`` are then those
     of the plant without the inner loop). ``clamp``: see :func:`structure_at` (type-0 plants).
+    ``robust``: perturbed plants (:class:`RobustPlant`) every admitted crossover must meet the
+    margins on as well; the highest crossover is then the highest robust one.
     """
+    robust = tuple(robust)
     kw = {"L_extra": L_extra, "w_filter_max": w_filter_max, "beta": beta, "s_ctrl": s_ctrl, "cont": cont,
           "clamp": clamp}
     P = np.atleast_2d(P)
     n_pts, n_w = P.shape
     omega = np.broadcast_to(np.asarray(omega, float), P.shape)
     ph = np.unwrap(np.angle(P), axis=-1)
-    # coarse scan first (feasibility is not monotone at very low crossovers, where drift
-    # poles and the integral corner interact), then bisection above the highest feasible
-    scan = np.linspace(0, n_w - 1, 12).astype(int)
-    ev_s = _evaluate(omega, P, ph, specs, kind, np.broadcast_to(scan, (n_pts, scan.size)), plant_poles,
-                     light=True, **kw)
-    f = ev_s["feas"]
-    k = np.where(np.any(f, axis=-1), scan.size - 1 - np.argmax(f[:, ::-1], axis=-1), 0)
-    ok_lo = np.any(f, axis=-1)
-    lo = scan[k]
-    hi = np.where(k + 1 < scan.size, scan[np.minimum(k + 1, scan.size - 1)], n_w - 1)
-    for _ in range(iters or int(np.ceil(np.log2(max(n_w / 15, 2)))) + 1):
-        mid = (lo + hi) // 2
-        f = _evaluate(omega, P, ph, specs, kind, mid[:, None], plant_poles, light=True, **kw)["feas"][:, 0]
-        lo = np.where(f, mid, lo)
-        hi = np.where(f, hi, mid)
-    ev = _evaluate(omega, P, ph, specs, kind, lo[:, None], plant_poles, **kw)
+    lo, ok_lo = _highest_feasible(omega, P, ph, specs, kind, plant_poles, kw, iters, log_scan=bool(robust))
+    tspecs = specs
+    if robust:
+        lo, ok_lo, tspecs = _highest_robust(omega, P, ph, specs, kind, plant_poles, kw, robust, lo, ok_lo)
+    kw["robust"] = robust
+    ev = _evaluate(omega, P, ph, tspecs, kind, lo[:, None], plant_poles, **kw)
     Kp, Ki, Kd, Tf = parallel_gains(ev["K"][:, 0], ev["wi"][:, 0], ev["wd"][:, 0])
     res = {"Kp": Kp, "Ki": Ki, "Kd": Kd, "Tf": Tf, "wc": ev["wc"][:, 0], "feasible": ok_lo & ev["feas"][:, 0],
            "violation": ev["viol"][:, 0]}
@@ -250,7 +290,7 @@ def tune_bisect(omega, P, specs: DesignSpecs, kind="pid", plant_poles=None, iter
                         L_extra=None if L_extra is None else L_extra[bad], w_filter_max=w_filter_max, beta=beta,
                         s_ctrl=None if s_ctrl is None else np.broadcast_to(s_ctrl, P.shape)[bad],
                         cont=None if cont is None else (cont[0][bad], None if cont[1] is None else cont[1][bad]),
-                        clamp=clamp)
+                        clamp=clamp, robust=tuple(rp.rows(bad) for rp in robust))
         k = np.argmin(ev2["viol"], axis=-1)
         rows = np.arange(k.size)
         Kp2, Ki2, Kd2, Tf2 = parallel_gains(ev2["K"][rows, k], ev2["wi"][rows, k], ev2["wd"][rows, k])
@@ -260,6 +300,100 @@ def tune_bisect(omega, P, specs: DesignSpecs, kind="pid", plant_poles=None, iter
         for key in ("pm", "dm", "gm", "gm_up", "gm_low", "wpc", "ms", "mt", "dmargin"):
             res[key][bad] = ev2["m"][key][rows, k]
     return res
+
+
+def _grid_index(omega, targets):
+    """Per row the index of the first grid frequency at or above each target (n_pts, k)."""
+    return np.minimum(np.sum(omega[:, None, :] < targets[..., None] * (1.0 - 1e-12), axis=-1), omega.shape[-1] - 1)
+
+
+def _highest_feasible(omega, P, ph, specs, kind, plant_poles, kw, iters=None, log_scan=False):
+    """Per point the highest crossover index meeting the specs on the nominal plant, and whether any does.
+
+    ``log_scan``: the coarse scan is spaced evenly in log frequency, not in grid index (a grid with
+    the robustness corners' resonance clusters has most of its points there)."""
+    n_pts, n_w = P.shape
+    rows = np.arange(n_pts)
+    # coarse scan first (feasibility is not monotone at very low crossovers, where drift
+    # poles and the integral corner interact), then bisection above the highest feasible
+    if log_scan:
+        scan = _grid_index(omega, np.geomspace(omega[:, 0], omega[:, -1], 12, axis=-1))
+    else:
+        scan = np.broadcast_to(np.linspace(0, n_w - 1, 12).astype(int), (n_pts, 12))
+    f = _evaluate(omega, P, ph, specs, kind, scan, plant_poles, light=True, **kw)["feas"]
+    k = np.where(np.any(f, axis=-1), scan.shape[1] - 1 - np.argmax(f[:, ::-1], axis=-1), 0)
+    ok_lo = np.any(f, axis=-1)
+    lo = scan[rows, k]
+    hi = np.where(k + 1 < scan.shape[1], scan[rows, np.minimum(k + 1, scan.shape[1] - 1)], n_w - 1)
+    for _ in range(iters or int(np.ceil(np.log2(max(n_w / 15, 2)))) + 1):
+        mid = (lo + hi) // 2
+        f = _evaluate(omega, P, ph, specs, kind, mid[:, None], plant_poles, light=True, **kw)["feas"][:, 0]
+        lo = np.where(f, mid, lo)
+        hi = np.where(f, hi, mid)
+    return lo, ok_lo
+
+
+#: Robust crossover search: candidates log-spaced from the nominal plant's highest admissible
+#: crossover down by ROBUST_SPAN, ROBUST_CANDIDATES of them, screened every ROBUST_STRIDE-th first.
+#: The robust ones form a narrow band (a factor of about 1.6 in the industrial example, wider than
+#: a stride: 30**(4/39) = 1.4) that a coarse scan over the whole grid steps over; they lie below the
+#: nominal highest, which is one of their conditions.
+ROBUST_SPAN, ROBUST_CANDIDATES, ROBUST_STRIDE = 30.0, 40, 4
+
+
+def _highest_robust(omega, P, ph, specs, kind, plant_poles, kw, robust, lo_nom, ok_nom):
+    """Per point the highest crossover index meeting the specs on the nominal and every perturbed
+    plant, over the phase-margin targets of :data:`ROBUST_PM_EXTRA`: ``(index, found, specs)`` with
+    ``specs.phase_margin`` per point the target that gave it (the margin specs stay those of
+    ``specs``; only the crossover condition aims higher)."""
+    import dataclasses
+    best, found, target = lo_nom.copy(), np.zeros(lo_nom.shape, bool), np.full(lo_nom.shape, specs.phase_margin)
+    for extra in ROBUST_PM_EXTRA:
+        t_ = min(specs.phase_margin + extra, 89.0)
+        idx, ok = _robust_band(omega, P, ph, specs, dataclasses.replace(specs, phase_margin=t_), kind, plant_poles,
+                               kw, robust, lo_nom, ok_nom)
+        better = ok & (~found | (np.take_along_axis(omega, idx[:, None], -1)[:, 0]
+                                 > np.take_along_axis(omega, best[:, None], -1)[:, 0]))
+        best, target, found = np.where(better, idx, best), np.where(better, t_, target), found | ok
+    return best, found, _PointTarget(specs, target)
+
+
+#: Extra phase margin [deg] the crossover condition aims at in the robust search (the margin
+#: specs themselves unchanged): a perturbed plant loses margin the nominal loop must have in hand.
+ROBUST_PM_EXTRA = (0.0, 6.0, 12.0)
+
+
+class _PointTarget:
+    """Specs whose phase-margin target differs per point (broadcast against (n_pts, ...)); every
+    other field is the wrapped specs'. The crossover condition reads ``phase_margin_target``."""
+
+    def __init__(self, specs, target):
+        self._specs, self.phase_margin_target = specs, np.asarray(target, float)
+
+    def __getattr__(self, name):
+        return getattr(self._specs, name)
+
+
+def _robust_band(omega, P, ph, specs, tspecs, kind, plant_poles, kw, robust, lo_nom, ok_nom):
+    """The highest robust crossover index with the crossover condition at ``tspecs.phase_margin``
+    (coarse screen, then the candidates just above the highest coarse one that passes)."""
+    n_pts, n_w = P.shape
+    rows = np.arange(n_pts)
+    targets = omega[rows, lo_nom][:, None] * np.geomspace(1.0 / ROBUST_SPAN, 1.0, ROBUST_CANDIDATES)[None, :]
+    cand = _grid_index(omega, targets)
+
+    def feasible(sel):
+        f = _evaluate(omega, P, ph, _PointTarget(specs, np.full(n_pts, tspecs.phase_margin)), kind, sel,
+                      plant_poles, light=True, robust=robust, **kw)["feas"]
+        return f & ok_nom[:, None]
+    coarse = np.arange(ROBUST_CANDIDATES - 1, -1, -ROBUST_STRIDE)[::-1]        # the top one included
+    f = feasible(cand[:, coarse])
+    any_c = np.any(f, axis=-1)
+    top = coarse[np.where(any_c, coarse.size - 1 - np.argmax(f[:, ::-1], axis=-1), 0)]
+    above = np.minimum(top[:, None] + np.arange(1, ROBUST_STRIDE)[None, :], ROBUST_CANDIDATES - 1)
+    fa = feasible(np.take_along_axis(cand, above, axis=-1)) & any_c[:, None]
+    best = np.where(np.any(fa, axis=-1), above[rows, above.shape[1] - 1 - np.argmax(fa[:, ::-1], axis=-1)], top)
+    return cand[rows, best], any_c
 
 
 def tune_batch(omega, P, specs: DesignSpecs, kind="pid", candidates=None, chunk=64, plant_poles=None):
@@ -592,7 +726,7 @@ def pressure_feedback_gain(pt: LinearPoint) -> float:
     return float(ks[int(np.argmax(score))])
 
 
-def pressure_feedback_batch(As, Bs, c, p_s, n=28, omega=None, specs=None, w_hp=None, delay=0.0):
+def pressure_feedback_batch(As, Bs, c, p_s, n=28, omega=None, specs=None, w_hp=None, delay=0.0, robust=()):
     """Batched (dynamic) p_L feedback gains [1/Pa]: the most damping the inner loop allows.
 
     ``delay`` [s]: loop delay the admission test includes (half a sample for a Tustin
@@ -606,6 +740,9 @@ def pressure_feedback_batch(As, Bs, c, p_s, n=28, omega=None, specs=None, w_hp=N
     action restores). With ``omega`` and ``specs`` only gains whose inner loop
     ``k P_pL``, broken at the valve, keeps PM >= spec + 10 deg, GM >= spec + 3 dB and
     Ms <= 0.8 spec are admitted (the outer loop needs margin left); none: the smallest.
+    With ``robust`` (perturbed plants ``(As_q, Bs_q, c_q)`` at the same points) the score is the
+    least damping over the nominal and every perturbed plant, and a gain must be admitted on
+    each of them.
 
     Parameters
     ----------
@@ -616,8 +753,20 @@ def pressure_feedback_batch(As, Bs, c, p_s, n=28, omega=None, specs=None, w_hp=N
     p_s : float
         Pressure scale [Pa].
     omega : ndarray (N, n_w), optional
+    robust : sequence of (ndarray, ndarray, ndarray), optional
+        Perturbed scaled models and their p_L rows, as ``As``, ``Bs``, ``c`` (their own state counts).
     """
     ks = np.logspace(-3, 1.5, n) / p_s
+    score = np.min([_pf_score(A_, B_, c_, ks, omega, specs, w_hp, delay)
+                    for A_, B_, c_ in ((As, Bs, c),) + tuple(robust)], axis=0)
+    score[:, 0] = np.where(np.isfinite(score[:, 0]), score[:, 0], -1e300)    # fallback: the smallest
+    return ks[np.argmax(score, axis=-1)]
+
+
+def _pf_score(As, Bs, c, ks, omega, specs, w_hp, delay):
+    """Damping score (N, n_k) of each pressure-feedback gain ``ks`` on one set of plants; -inf
+    where the closed inner loop is unstable or (with ``omega`` and ``specs``) not admitted."""
+    n = ks.size
     N_, nx = As.shape[0], As.shape[-1]
     if w_hp is None:
         M = As[:, None] - ks[None, :, None, None] * (Bs @ c)[:, None]
@@ -651,8 +800,7 @@ def pressure_feedback_batch(As, Bs, c, p_s, n=28, omega=None, specs=None, w_hp=N
         ok = ((m["pm_abs"] >= specs.phase_margin) & (m["gm_up"] >= specs.gain_margin + 3.0)
               & (m["gm_low"] <= -specs.gain_margin - 3.0) & (m["ms"] <= 0.8 * specs.sensitivity_peak))
         score = np.where(ok, score, -np.inf)
-        score[:, 0] = np.where(np.isfinite(score[:, 0]), score[:, 0], -1e300)    # fallback: the smallest
-    return ks[np.argmax(score, axis=-1)]
+    return score
 
 
 def _hydraulic_mode_score(M):

@@ -74,15 +74,26 @@ POSITION_INTEGRAL_CAPS = (200.0, 400.0)
 SETTLING_BAND_SHARE = 0.5
 
 
-def hp_corner(omega_h, lam) -> np.ndarray:
-    """Default corner [rad/s] of the pressure-feedback high-pass per point (N,): HP_RATIO omega_h,
-    or HP_RATIO times the fastest plant pole ``lam`` (N, n) where omega_h is not defined."""
+def hp_corner(omega_h, lam, ratio=None) -> np.ndarray:
+    """Default corner [rad/s] of the pressure-feedback high-pass per point (N,): ``ratio`` (default
+    HP_RATIO) times omega_h, or times the fastest plant pole ``lam`` (N, n) where omega_h is not defined."""
+    ratio = HP_RATIO if ratio is None else ratio
     wh = np.asarray(omega_h, float).reshape(-1)
-    return np.where(np.isfinite(wh), HP_RATIO * wh, HP_RATIO * np.max(np.abs(lam), axis=-1))
+    return np.where(np.isfinite(wh), ratio * wh, ratio * np.max(np.abs(lam), axis=-1))
+
+
+def _scaled_plant(h: _GridData, signals):
+    """Scaled (As (N, n, n), Bs (N, n, 1)) of a grid, on its own scales, and the rows (m, n) giving
+    ``signals`` in SI from its scaled state (a perturbed plant may have another state count: a
+    distributed line's segments follow the wave speed)."""
+    n1, n2, n, _ = h.A.shape
+    T = np.diag(h.scales)
+    return ((np.linalg.inv(T) @ h.A @ T).reshape(n1 * n2, n, n), (h.B / h.scales[:, None]).reshape(n1 * n2, n, 1),
+            _meas_rows(h, signals) @ T)
 
 
 def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto", setpoint_weight="auto",
-              derivative_weight=0.0, neighbours=None):
+              derivative_weight=0.0, neighbours=None, robust=()):
     n1, n2, n, _ = g.A.shape
     N = n1 * n2
     T = np.diag(g.scales)
@@ -95,7 +106,12 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
             if pressure_feedback is not None and specs.controlled != "p_L" else ())
     k_pl = np.zeros(N)
     lam0, V0, VB0 = _modal(As, Bs)
-    omega = _omega_grid(lam0)
+    pl_sig = ("p_L",) if _pressure_signals(specs.measured) and specs.controlled != "p_L" else ()
+    rob_ss = [_scaled_plant(h, (specs.controlled,) + pl_sig) for h in robust]
+    rob_modal = [_modal(A_, B_) for A_, B_, _ in rob_ss]
+    # the robustness corners' resonances lie off the nominal grid: tune on the union of the grids
+    omega = np.sort(np.concatenate([_omega_grid(lam0)] + [_omega_grid(m_[0], with_base=False) for m_ in rob_modal],
+                                   axis=-1), axis=-1)
     # tuned on the sampled loop (Tustin controller at the warped frequency, zero-order hold)
     # and checked on the continuous one too
     dt = specs.sample_time
@@ -104,27 +120,37 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
     s_d = 1j * (2.0 / dt) * np.tan(np.minimum(omega, 0.999 * np.pi / dt) * dt / 2)
     P_c = np.einsum("i,pwi->pw", c[0], _modal_response(lam0, V0, VB0, 1j * omega))
     P = P_c * hold
+    # the perturbed plants, sampled: (P, pressure path P_pl) per corner, and as the tuner sees them
+    rob_P = [np.einsum("i,pwi->pw", r_[2][0], _modal_response(*m_, 1j * omega)) * hold
+             for r_, m_ in zip(rob_ss, rob_modal)]
+    rob_pl = [None] * len(rob_P)
+    rob = [_pid.RobustPlant(P_q, None, m_[0]) for P_q, m_ in zip(rob_P, rob_modal)]
     L_extra = L_c = None
     w_hp = None
     if psig:
         # dynamic pressure feedback u -= k s/(s + w_hp) p_L, corner at HP_RATIO omega_h
         c_pl = _meas_rows(g, ("p_L",)) @ T
         p_s = g.scales[g.states.index("p_A")]
-        w_hp = hp_corner(g.omega_h, lam0)
+        w_hp = hp_corner(g.omega_h, lam0, ROBUST_HP_RATIO if robust else HP_RATIO)
         k_pl = (_pid.pressure_feedback_batch(As, Bs, c_pl, p_s, omega=omega, specs=PF_SPECS(specs), w_hp=w_hp,
-                                             delay=(0.5 + specs.computation_delay) * dt)
+                                             delay=(0.5 + specs.computation_delay) * dt,
+                                             robust=[(A_, B_, c_[1:]) for A_, B_, c_ in rob_ss])
                 if pressure_feedback == "auto" else np.full(N, float(pressure_feedback)))
         P_pl = np.einsum("i,pwi->pw", c_pl[0], _modal_response(lam0, V0, VB0, 1j * omega))
+        rob_pl = [np.einsum("i,pwi->pw", r_[2][1], _modal_response(*m_, 1j * omega)) for r_, m_ in zip(rob_ss, rob_modal)]
     P_c0, P0 = P_c, P
     k_cur = k_pl
 
     def close_pressure_loop(k):
         """Outer plants with the pressure loop of gains ``k`` closed, and the loops themselves."""
-        nonlocal P, P_c, L_c, L_extra, k_cur
+        nonlocal P, P_c, L_c, L_extra, k_cur, rob
         k_cur = k
         L_c = k[:, None] * (1j * omega) / (1j * omega + w_hp[:, None]) * P_pl
-        L_extra = k[:, None] * s_d / (s_d + w_hp[:, None]) * P_pl * hold
+        hp_d = k[:, None] * s_d / (s_d + w_hp[:, None]) * hold
+        L_extra = hp_d * P_pl
         P_c, P = P_c0 / (1.0 + L_c), P0 / (1.0 + L_extra)
+        rob = [_pid.RobustPlant(P_q / (1.0 + hp_d * pl_q), hp_d * pl_q, m_[0])
+               for P_q, pl_q, m_ in zip(rob_P, rob_pl, rob_modal)]
     if psig:
         close_pressure_loop(k_pl)
     meas = (specs.controlled,) + psig
@@ -148,7 +174,8 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
         ts = dataclasses.replace(specs, phase_margin=min(target, 90.0))
         return _pid.tune_bisect(omega[idx], P[idx], ts, kind, plant_poles=lam0[idx], L_extra=sub(L_extra),
                                 w_filter_max=0.3 * np.pi / specs.sample_time, beta=beta, s_ctrl=sub(s_d),
-                                cont=(P_c[idx], sub(L_c)), clamp=specs.loop != "position")
+                                cont=(P_c[idx], sub(L_c)), clamp=specs.loop != "position",
+                                robust=[rp.rows(idx) for rp in rob])
 
     def candidate(beta, full=True):
         everywhere = np.arange(N)
@@ -211,7 +238,19 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
     # integral corner caps tried in this order: none (the target phase margin exactly), then
     # wc/3 ... wc/50; per point the first meeting margins, bandwidth and the step specs
     # (the strongest integral action that does), checked exactly, continuous and sampled
-    if psig and pressure_feedback == "auto":
+    if psig and pressure_feedback == "auto" and robust:
+        # robust design: the gain of the most damping on the worst plant is a floor, not the best
+        # choice for the whole loop; per point the multiple whose robust crossover is highest wins
+        best_k, best_wc = k_pl.copy(), np.full(N, -np.inf)
+        for f_ in ROBUST_PF_FACTORS:
+            close_pressure_loop(k_pl * f_)
+            r_ = tune(None, tspecs.phase_margin, np.arange(N))
+            wc_ = np.where(r_["feasible"], np.asarray(r_["wc"], float), -np.inf)
+            better = wc_ > best_wc
+            best_k, best_wc = np.where(better, k_pl * f_, best_k), np.where(better, wc_, best_wc)
+        k_pl = best_k
+        close_pressure_loop(k_pl)
+    elif psig and pressure_feedback == "auto":
         # the pressure-feedback gain is admitted on the tuner's grid, which can step over a
         # narrow line resonance where it lifts |L| above 1; where the exact margins of the tuned
         # loop fall short, back the gain off (per point the least shortfall wins)
@@ -236,7 +275,8 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
             cands[k] = candidate(betas[k])
         cd = cands[k]
         return _check_candidate(g, cd["mats"], cd["mats_d"], meas, specs, idx, cd["horizon"][idx],
-                                fast=cd["fast"][idx], settling_limit=cd["ts_limit"][idx], settling_band=band)
+                                fast=cd["fast"][idx], settling_limit=cd["ts_limit"][idx], settling_band=band,
+                                robust=robust)
     def gains_of(k):
         if k not in cands:
             cands[k] = candidate(betas[k])
@@ -272,6 +312,13 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
 DESIGN_MARGIN_DEG = 0.5
 #: Rounds of retuning where the exact margins fall short of the spec plus that margin.
 RETUNE_ROUNDS = 3
+#: Robust design (a robustness box): high-pass corner of the pressure feedback as a fraction of
+#: omega_h, and the multiples of the most-damping admitted gain tried per point (the one giving the
+#: highest robust crossover is kept). Measured on the industrial example (robust crossover search,
+#: every corner passing): corner 0.5 omega_h with the floor gain gave 1.0-1.3 Hz closed-loop
+#: bandwidth, 0.25 omega_h with 2.25 times the gain 1.6-3.4 Hz, 0.125 omega_h 1.5-1.9 Hz.
+ROBUST_HP_RATIO = 0.25
+ROBUST_PF_FACTORS = (1.0, 1.5, 2.25, 3.4)
 #: Pressure-feedback back-off where the tuned loop's exact margins stay short: factor per
 #: round and number of rounds.
 PF_BACKOFF, PF_BACKOFF_ROUNDS = 0.75, 3
@@ -299,7 +346,7 @@ def _pid_margin_shortfall(g: _GridData, mats, meas, specs, kind) -> np.ndarray:
 
 def design_grid(grid, specs: DesignSpecs = DesignSpecs(), methods=("pid", "lqi", "state_feedback"),
                 discretization=None, Q=None, R=None, pressure_feedback="auto", setpoint_weight=1.0,
-                derivative_weight=1.0, reference_weight="auto", neighbours=None) -> GridDesign:
+                derivative_weight=1.0, reference_weight="auto", neighbours=None, robust=None) -> GridDesign:
     """Design every method at every grid point, analyse each loop (continuous and sampled).
 
     Parameters
@@ -346,6 +393,13 @@ def design_grid(grid, specs: DesignSpecs = DesignSpecs(), methods=("pid", "lqi",
         command steps by ``(1 - b) K_xp dx_p0`` where x_p crosses a midpoint between grid
         positions.
 
+    robust : sequence of LinearGrid-like, optional
+        The plants of the robustness box's corners linearized at the same operating points
+        (:mod:`servo_design.analysis.robust`). P/PI/PID: every crossover the tuner admits, and the
+        pressure-feedback gain, must keep the margin specs on each of them as well (sampled
+        loops), so the design is robust by construction instead of only checked afterwards.
+        State feedback and LQI ignore it.
+
     Returns
     -------
     GridDesign
@@ -353,6 +407,10 @@ def design_grid(grid, specs: DesignSpecs = DesignSpecs(), methods=("pid", "lqi",
         never raised.
     """
     g = grid if isinstance(grid, _GridData) else _for_loop(_grid_data(grid), specs)
+    rob = tuple(h if isinstance(h, _GridData) else _for_loop(_grid_data(h), specs) for h in (robust or ()))
+    for h in rob:
+        if h.A.shape[:2] != g.A.shape[:2]:
+            raise ValueError(f"robust grid of shape {h.A.shape[:2]}: expected the design grid's {g.A.shape[:2]}")
     out = {}
     for method in methods:
         if method not in METHODS:
@@ -361,7 +419,7 @@ def design_grid(grid, specs: DesignSpecs = DesignSpecs(), methods=("pid", "lqi",
         if method in ("pid", "pi", "p"):
             meas, gains, (A, B, C, D), u0, info = _pid_grid(g, specs, method, disc, pressure_feedback,
                                                             setpoint_weight, derivative_weight,
-                                                            _neighbours_of(neighbours, method))
+                                                            _neighbours_of(neighbours, method), rob)
         else:
             rw = _reference_weight(g, specs, method, reference_weight)
             meas, gains, (A, B, C, D), u0, info = _sf_grid(g, specs, method, disc, Q, R, rw,
@@ -434,7 +492,11 @@ def design_point(grid, i: int, j: int, specs: DesignSpecs = DesignSpecs(), metho
     if method not in ("pid", "pi", "p"):
         kwargs["reference_weight"] = _reference_weight(g, specs, method, kwargs.get("reference_weight", "auto"))
     one = lambda M_: np.asarray(M_)[i:i + 1, j:j + 1]  # noqa: E731
-    sub = dataclasses.replace(g, A=one(g.A), B=one(g.B), x0=one(g.x0), u0=one(g.u0), omega_h=one(g.omega_h),
-                              coords=(np.asarray(g.coords[0])[i:i + 1], np.asarray(g.coords[1])[j:j + 1]),
-                              row_trims={k: (one(v) if np.ndim(v) == 2 else v) for k, v in g.row_trims.items()})
-    return design_grid(sub, specs, [method], neighbours={method: list(neighbours)}, **kwargs)[method]
+
+    def point_of(h):
+        return dataclasses.replace(h, A=one(h.A), B=one(h.B), x0=one(h.x0), u0=one(h.u0), omega_h=one(h.omega_h),
+                                   coords=(np.asarray(h.coords[0])[i:i + 1], np.asarray(h.coords[1])[j:j + 1]),
+                                   row_trims={k: (one(v) if np.ndim(v) == 2 else v) for k, v in h.row_trims.items()})
+    if kwargs.get("robust"):
+        kwargs["robust"] = [point_of(_for_loop(_grid_data(h), specs)) for h in kwargs["robust"]]
+    return design_grid(point_of(g), specs, [method], neighbours={method: list(neighbours)}, **kwargs)[method]

@@ -31,10 +31,23 @@ SIGN_FLOOR = 1e-3
 MAX_SWEEPS = 50
 
 
-def tiers(ok, okbw, full) -> np.ndarray:
-    """Tier per candidate and point from the check masks (n_cand, N): 0 best ... 3 none."""
+def tiers(ok, okbw, full, okstep=None) -> np.ndarray:
+    """Tier per candidate and point from the check masks (n_cand, N): 0 best ... 3 none.
+
+    With ``okstep`` (margins and the step specs met, the bandwidth perhaps not) the tiers are
+    0 everything, 1 margins and step (:data:`STEP_TIER`), 2 margins and bandwidth, 3 margins,
+    4 none: where no candidate reaches the bandwidth, the one meeting overshoot and settling is
+    the one the nonlinear plant has a chance with.
+    """
     ok, okbw, full = (np.asarray(a, bool) for a in (ok, okbw, full))
-    return np.where(full, 0, np.where(okbw, 1, np.where(ok, 2, 3)))
+    if okstep is None:
+        return np.where(full, 0, np.where(okbw, 1, np.where(ok, 2, 3)))
+    okstep = np.asarray(okstep, bool)
+    return np.where(full, 0, np.where(okstep, STEP_TIER, np.where(okbw, 2, np.where(ok, 3, 4))))
+
+
+#: Tier of candidates meeting the margins and the step specs but not the bandwidth (:func:`tiers`).
+STEP_TIER = 1
 
 
 def grid_neighbours(shape) -> list[list[int]]:
@@ -52,13 +65,20 @@ def _sign(v, floor):
     return np.where(np.abs(v) < floor, 0.0, np.sign(v))
 
 
-def fallback_score(tier, overshoot, pm) -> np.ndarray:
+def fallback_score(tier, overshoot, pm, bandwidth=None) -> np.ndarray:
     """Rank within a tier short of everything (as before smoothing): in tier 1 the least step
-    overshoot, in tiers 2 and 3 the largest phase margin; 0 in tier 0 (arrays of one shape)."""
+    overshoot, in tiers 2 and 3 the largest phase margin; 0 in tier 0 (arrays of one shape).
+
+    With ``bandwidth`` (the five tiers of :func:`tiers` with ``okstep``): in tier 1 the largest
+    bandwidth (the closest to its spec), in tier 2 the least overshoot, below the largest phase margin.
+    """
     tier = np.asarray(tier)
     ov = np.where(np.isfinite(overshoot), overshoot, 1e6)
     pm = np.where(np.isfinite(pm), pm, -1e6)
-    return np.where(tier == 0, 0.0, np.where(tier == 1, ov, -pm))
+    if bandwidth is None:
+        return np.where(tier == 0, 0.0, np.where(tier == 1, ov, -pm))
+    bw = np.where(np.isfinite(bandwidth), bandwidth, -1e6)
+    return np.where(tier == 0, 0.0, np.where(tier == STEP_TIER, -bw, np.where(tier == 2, ov, -pm)))
 
 
 def point_costs(tier, cand_gains: dict, neighbour_gains, fallback=None) -> np.ndarray:
