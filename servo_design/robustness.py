@@ -308,6 +308,8 @@ def _nonlinear(cfg, plant, nominal, m, ops) -> dict[str, Any]:
             v = met.get(k)
             if isinstance(v, (int, float, np.floating)) and not isinstance(v, bool):
                 key = f"{base}.{k}.worst"
+                if k == "settling_time_s" and np.isnan(v):
+                    v = np.inf           # the trace did not settle: the worst there is (nan would not order)
                 out[key] = max(float(v), out.get(key, -np.inf))
         # the lowest chamber pressure (cavitation margin) and supply pressure: the lowest is the worst
         lows = {"p_min": min((met[k] for k in ("p_A_min", "p_B_min") if met.get(k) is not None), default=None),

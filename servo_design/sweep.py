@@ -445,6 +445,8 @@ def _flat_summary(result) -> dict[str, Any]:
                 key = f"{tr.controller}.nl.{tr.scenario}.{k}.worst"
                 v = tr.metrics[k]
                 v = bool(v) if isinstance(v, (bool, np.bool_)) else (None if v is None else float(np.max(v)))
+                if k == "settling_time_s" and v is not None and np.isnan(v):
+                    v = float("inf")        # the trace did not settle: the worst there is (nan would not order)
                 old = row.get(key)
                 row[key] = v if old is None else (max(old, v) if v is not None else old)
         # the lowest chamber pressure (cavitation margin) and supply pressure: the lowest is the worst

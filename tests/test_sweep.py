@@ -223,7 +223,7 @@ def test_zero_spread_monte_carlo_reproduces_the_nominal_design(tmp_path):
     for row in res.rows:
         assert row["load.mass"] == 500.0 and row["friction.coulomb"] == 300.0
         for k, v in ref.items():
-            if isinstance(v, float) and v != v:        # NaN in, null out
+            if isinstance(v, float) and not np.isfinite(v):      # NaN or inf (did not settle) in, null out
                 assert row[k] is None
             else:
                 assert row[k] == v, k
