@@ -33,6 +33,7 @@ _EXPORTS = {
     "DesignSpecs": ".design", "Design": ".design", "design_pid": ".design", "design_lqi": ".design",
     "design_lqr": ".design", "design_state_feedback": ".design", "design_grid": ".design", "design_point": ".design",
     "GridDesign": ".design", "schedule": ".design", "check_between_points": ".design",
+    "corner_grids": ".analysis.robust",
     "GivenPID": ".design.given", "GivenStateSpace": ".design.given", "given_grid": ".design.given",
     "DiscreteController": ".controller", "open_loop": ".controller",
     "scheduled_iosystem": ".design.iosystem", "ScheduledIOSystem": ".design.iosystem",

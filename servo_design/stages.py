@@ -77,8 +77,8 @@ def corner_grids(plant, positions, loads, load_axis, box) -> list:
     """The plants at the corners of the robustness box (analysis.robust), each trimmed and linearized
     at the grid's operating points: ``[(corner, LinearGrid), ...]`` (empty for an empty box)."""
     from .analysis import robust
-    return [(c, trim_and_linearize(robust.perturbed_plant(plant, c), positions, loads, load_axis))
-            for c in robust.box_corners(box)]
+    kw = {"load_pressures": loads} if load_axis == "p_L" else {"load_forces": loads}
+    return robust.corner_grids(plant, positions, box, **kw)
 
 
 def config_corners(config, plant, positions, loads, load_axis) -> list:

@@ -82,6 +82,11 @@ def force_cell():
 def force_pl():
     d = yaml.safe_load((CONFIGS / "force-test-cylinder.yaml").read_text(encoding="utf-8"))
     d["design"]["measured"] = ["p_L"]          # no load cell: the force loop regulates A_A p_L
+    # the tests below need a loop that follows a slow ramp tightly (its own error well under the
+    # friction they measure): the strongest integral, whose step overshoots more than the example's
+    # 5 %, so this variant allows 30 % (the design then meets every spec there); with 5 % the design
+    # keeps a weaker integral that meets the step specs but not the bandwidth, and lags the ramp by ~34 N
+    d["design"]["specs"]["overshoot"] = "30 %"
     return _loop(parse_config(d, source="force-test-cylinder (p_L only)"))
 
 

@@ -211,6 +211,8 @@ def test_number_formatting():
     assert fmt_num(None) == "n/a" and fmt_num(float("nan")) == "n/a"
     assert fmt_num(float("inf")) == "∞"
     assert fmt_num(0.012345, 3) == "0.0123"
+    assert fmt_num(1104.2) == "1100" and fmt_num(-12345.0) == "-12300" and fmt_num(999.4) == "999"
+    assert fmt_num(2.5e6) == "2.5e+06"
     cells = metric_cells({"rise_time_s": 0.0123, "steady_state_error": 2e-6, "cavitation": True,
                           "saturation_time_s": 0.004})
     assert cells["rise_ms"] == "12.3" and cells["error_um"] == "2"

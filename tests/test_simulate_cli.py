@@ -67,7 +67,9 @@ def _api_columns(sim, plant) -> np.ndarray:
 
 def _api_pid(plant, cfg):
     grid = sd.linearize_grid(plant, cfg.grid_positions, load_pressures=[0.0], outputs=("x_p",))
-    return sd.schedule(sd.design_grid(grid, cfg.design_specs(), ["pid"]), "pid")
+    # designed as the run designs it: robust over the box's corners
+    corners = [g for _, g in sd.corner_grids(plant, cfg.grid_positions, cfg.robustness, load_pressures=[0.0])]
+    return sd.schedule(sd.design_grid(grid, cfg.design_specs(), ["pid"], robust=corners), "pid")
 
 
 def _same(cli: np.ndarray, api: np.ndarray) -> None:

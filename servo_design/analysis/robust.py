@@ -87,6 +87,33 @@ def perturbed_plant(plant, corner: dict[str, float]):
     return dataclasses.replace(plant, **kw) if kw else plant
 
 
+def corner_grids(plant, positions, box: dict[str, float], load_pressures=None, load_forces=None,
+                 outputs=("x_p",)) -> list:
+    """The plants at the corners of the robustness box, each trimmed and linearized at the grid's
+    operating points, as :func:`servo_design.linearization.linearize_grid` takes them.
+
+    Parameters
+    ----------
+    plant : HydraulicServoPlant
+        The nominal plant.
+    positions : array_like
+        Piston positions [m] (a motor: shaft angles [rad]).
+    box : dict of str to float
+        Relative variations per key of :data:`KEYS` (``config.robustness``).
+    load_pressures, load_forces : array_like, optional
+        The grid's second axis [Pa] or [N], as for ``linearize_grid``.
+
+    Returns
+    -------
+    list of (dict, LinearGrid)
+        Per corner of :func:`box_corners` its factors and its grid (empty for an empty box); the
+        ``robust`` argument of :func:`servo_design.design.design_grid` takes the grids.
+    """
+    from ..linearization import linearize_grid
+    kw = {"load_forces": load_forces} if load_forces is not None else {"load_pressures": load_pressures}
+    return [(c, linearize_grid(perturbed_plant(plant, c), positions, outputs=outputs, **kw)) for c in box_corners(box)]
+
+
 @dataclasses.dataclass
 class RobustResult:
     """One method's sampled loops at every box corner and grid point.

@@ -52,7 +52,12 @@ def fmt_num(v: Any, digits: int = 3, unit: str = "") -> str:
         return "n/a"
     if math.isinf(f):
         return "∞" if f > 0 else "-∞"
-    s = f"{f:.{digits}g}"
+    if 10 ** digits <= abs(f) < 1e6:
+        # whole numbers rounded to ``digits`` significant figures ("1100", not "1.1e+03", which
+        # also overflowed the report's narrow table columns)
+        s = f"{round(f, digits - 1 - int(math.floor(math.log10(abs(f))))):.0f}"
+    else:
+        s = f"{f:.{digits}g}"
     return f"{s} {unit}".strip()
 
 
