@@ -25,9 +25,11 @@ MAX_RESONANCES = 12
 STEP_OVERSHOOT_SHARE = 0.8
 
 
-def _omega_grid(poles, dt=None, with_base=True):
+def _omega_grid(poles, dt=None, with_base=True, n_res=None):
     """Per-point frequency grids (n_pts, N_BASE + 2 N_RES), see :func:`analysis.frequency_grid`;
-    without ``with_base`` only the points clustered at the lightly damped poles (n_pts, 2 N_RES)."""
+    without ``with_base`` only the points clustered at the lightly damped poles (n_pts, 2 N_RES);
+    ``n_res``: points per lightly damped pole (default N_RES)."""
+    n_res = N_RES if n_res is None else n_res
     n_pts = poles.shape[0]
     top = np.max(np.abs(poles), axis=-1) * 30.0
     if dt:
@@ -44,8 +46,8 @@ def _omega_grid(poles, dt=None, with_base=True):
         q = pp[np.arange(n_pts), order[:, k]]
         wn, z = np.abs(q), -q.real / np.abs(q)
         ok = np.isfinite(wn) & (z < 0.5) & (wn < top)
-        cl = wn[:, None] * np.exp(np.linspace(-4, 4, N_RES)[None, :] * np.maximum(z, 1e-4)[:, None])
-        res.append(np.where(ok[:, None], cl, base[:, :N_RES]))
+        cl = wn[:, None] * np.exp(np.linspace(-4, 4, n_res)[None, :] * np.maximum(z, 1e-4)[:, None])
+        res.append(np.where(ok[:, None], cl, base[:, :n_res]))
     return np.sort(np.concatenate(([base] if with_base else []) + res, axis=-1), axis=-1)
 
 

@@ -202,6 +202,18 @@ def _evaluate(omega, P, ph, specs, kind, cand, plant_poles, light=False, L_extra
             L_q = K[pt, cd, None] * shape_response(wi[pt, cd, None], wd[pt, cd, None], s_q) * rp.P[pt]
             if rp.L_extra is not None:
                 L_q = L_q * (1.0 + rp.L_extra[pt]) + rp.L_extra[pt]
+            # Ms first (a minimum of |1 + L|, the cheapest test and the one perturbed plants fail most)
+            ms_q = 1.0 / np.min(np.abs(1.0 + L_q), axis=-1)
+        high = ~(ms_q <= specs.sensitivity_peak)
+        if np.any(high):
+            feas[pt[high], cd[high]] = False
+            viol[pt[high], cd[high]] = np.maximum(viol[pt[high], cd[high]],
+                                                  np.nan_to_num((ms_q[high] - specs.sensitivity_peak)
+                                                                / specs.sensitivity_peak, nan=1e9, posinf=1e9))
+            pt, cd, L_q = pt[~high], cd[~high], L_q[~high]
+            if pt.size == 0:
+                break
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             om_q = np.broadcast_to(omega, P.shape)[pt]
             m_q = an.margins_light(om_q, L_q)
         st_q = _stable_candidates(m_q["swing"][:, None], np.atleast_2d(rp.poles)[pt], kind,

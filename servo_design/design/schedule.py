@@ -107,11 +107,16 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
     k_pl = np.zeros(N)
     lam0, V0, VB0 = _modal(As, Bs)
     pl_sig = ("p_L",) if _pressure_signals(specs.measured) and specs.controlled != "p_L" else ()
+    # the perturbed plants farthest from the nominal omega_h first: they reject most candidates, and
+    # each plant is checked only on the candidates the ones before it kept
+    with np.errstate(invalid="ignore", divide="ignore"):
+        far = [float(np.nan_to_num(np.nanmean(np.abs(np.log(h.omega_h / g.omega_h))), nan=0.0)) for h in robust]
+    robust = [robust[k] for k in np.argsort(far, kind="stable")[::-1]]
     rob_ss = [_scaled_plant(h, (specs.controlled,) + pl_sig) for h in robust]
     rob_modal = [_modal(A_, B_) for A_, B_, _ in rob_ss]
     # the robustness corners' resonances lie off the nominal grid: tune on the union of the grids
-    omega = np.sort(np.concatenate([_omega_grid(lam0)] + [_omega_grid(m_[0], with_base=False) for m_ in rob_modal],
-                                   axis=-1), axis=-1)
+    omega = np.sort(np.concatenate([_omega_grid(lam0)] + [_omega_grid(m_[0], with_base=False, n_res=ROBUST_N_RES)
+                                                          for m_ in rob_modal], axis=-1), axis=-1)
     # tuned on the sampled loop (Tustin controller at the warped frequency, zero-order hold)
     # and checked on the continuous one too
     dt = specs.sample_time
@@ -318,6 +323,11 @@ RETUNE_ROUNDS = 3
 #: every corner passing): corner 0.5 omega_h with the floor gain gave 1.0-1.3 Hz closed-loop
 #: bandwidth, 0.25 omega_h with 2.25 times the gain 1.6-3.4 Hz, 0.125 omega_h 1.5-1.9 Hz.
 ROBUST_HP_RATIO = 0.25
+#: Points per lightly damped mode of each corner plant added to the tuner's frequency grid (the
+#: nominal plant keeps N_RES): 16 keeps every bundled example's design robust at 0.7 times the time
+#: of 24 (industrial example); 12 let one point of symmetric-high-response through that the exact
+#: corner check then failed (no candidate there was robust).
+ROBUST_N_RES = 16
 ROBUST_PF_FACTORS = (1.0, 1.5, 2.25, 3.4)
 #: Pressure-feedback back-off where the tuned loop's exact margins stay short: factor per
 #: round and number of rounds.
