@@ -109,3 +109,32 @@ def test_sampled_loop_loses_the_hold_phase():
     a = an.analyze_loop(P, Kd, dt=dt, step=False)
     # |ZOH| ~ 1 at w dt = 0.02, so the crossover stays ~w0 and PM = 90 - w0 dt/2 [rad]
     assert a.phase_margin_deg == pytest.approx(90 - np.degrees(w0 * dt / 2), abs=0.05)
+
+
+def test_compiled_screening_margins_equal_the_numpy_reference():
+    """analysis.margins_light (compiled kernel) against its numpy form on 600 random loops, a
+    lightly damped integrating plant with delay, plus rows with NaN, infinite and zero entries:
+    the same figures to rounding, the same non-finite entries, the same crossover counts."""
+    from servo_design.analysis.core import margins_light, margins_light_numpy
+    rng = np.random.default_rng(7)
+    w = np.geomspace(0.1, 3000.0, 400)
+    s = 1j * w
+    rows = []
+    for _ in range(600):
+        K, wn, z = 10 ** rng.uniform(-1, 3), 10 ** rng.uniform(1, 3), 10 ** rng.uniform(-2.5, 0)
+        rows.append(K / (s * ((s / wn) ** 2 + 2 * z * s / wn + 1)) * np.exp(-s * rng.uniform(0, 3e-3)))
+    L = np.array(rows)
+    L[5, 100] = np.nan
+    L[6, :] = np.inf
+    L[7, 300:] = np.nan
+    L[8, 0] = 0.0
+    with np.errstate(all="ignore"):
+        ref = margins_light_numpy(w[None], L)
+    got = margins_light(w[None], L)
+    for k, v in ref.items():
+        a, b = np.asarray(v, float), np.asarray(got[k], float)
+        assert np.array_equal(np.isfinite(a), np.isfinite(b)) and np.array_equal(np.isnan(a), np.isnan(b)), k
+        fin = np.isfinite(a)
+        assert np.allclose(b[fin], a[fin], rtol=1e-10, atol=1e-12), k
+    assert np.array_equal(got["n_gc"], ref["n_gc"])
+    assert np.sum(ref["n_gc"] >= 3) > 10          # the sample has loops with several crossings
