@@ -30,7 +30,10 @@
 #   pressure transducers the damping is added by feedback, and a closed-loop
 #   bandwidth of about a tenth of the lowest omega_h (3 Hz) with PM 60 deg,
 #   GM 6 dB, Ms 2, 5 % overshoot and 0.3 s settling is what an engineer would ask
-#   of this axis.
+#   of this axis. The PID (PI + pressure feedback) designed robust over
+#   design.robustness (default box: E' -+30 %, mass -+20 %, valve frequency -+20 %)
+#   reaches 1.6-3.4 Hz and does not meet these specs at any point: the report
+#   says where and by how much (kept as asked, not relaxed to what passes).
 # - friction: Stribeck parameters of the order measured on industrial
 #   cylinders with standard seals (assumption; identify them on the machine).
 

@@ -197,7 +197,10 @@ def figure_jobs(result) -> list[tuple]:
     """(id, section, title, caption, point, function, args) of every report figure of ``result``."""
     jobs = [("summary_pass_fail", "summary", "Pass/fail over the envelope",
              "Each cell is a grid point; green: all specs met, red: at least one spec failed "
-             "(the number is the count of failed specs). The black frame marks the worst case.", None,
+             "(the number counts the failed items: each spec of the linear and sampled loops, of every "
+             "scenario on the nonlinear plant, every robustness corner item and every failing neighbouring "
+             "midpoint of the schedule, as listed in the point's failures). The black frame marks the worst case.",
+             None,
              fig_pass_fail, ())]
     if result.curves is not None:
         jobs.append(("valve_curves", "system", "Valve characteristics",
