@@ -281,7 +281,8 @@ class RunResult:
             from .verdict import category_counts
             rows.append({"controller": c, "label": CONTROLLER_LABELS.get(c, c), "n_points": len(entries),
                          "n_pass": n_pass, "specs": specs, "worst_index": worst,
-                         "categories": category_counts([(p.index, d) for p, d in entries])})
+                         "categories": category_counts([(p.index, d) for p, d in entries]),
+                         "robust_worst": robust_worst(entries)})
         return rows
 
     def to_json(self) -> dict[str, Any]:
@@ -307,6 +308,7 @@ class RunResult:
             "operating_points": [dict(point_json(p), frequency_check=checks.get(p.index)) for p in self.points],
             "summary": [{"controller": r["controller"], "n_points": r["n_points"], "n_pass": r["n_pass"],
                          "worst_index": r["worst_index"], "categories": r["categories"],
+                         "robust_worst": r["robust_worst"],
                          "specs": [{"key": s["key"], "worst": s["worst"], "worst_index": s["worst_index"],
                                     "met": s["met"]} for s in r["specs"]]} for r in self.summary()],
             "between_points": self.between_points,
@@ -572,3 +574,21 @@ def validate_json(value: Any, schema: dict[str, Any], path: str = "$") -> list[s
         for i, v in enumerate(value):
             errs += validate_json(v, schema["items"], f"{path}[{i}]")
     return errs
+
+
+def robust_worst(entries) -> dict[str, Any] | None:
+    """The worst robustness corner over the grid (results.json ``summary[].robust_worst``): the
+    smallest |PM| (signed), the smallest |GM_dB| (signed) and the largest Ms over every point's
+    stable corners, each with its point index and corner label; None without a robustness check."""
+    rows = [(p.index, d.robustness) for p, d in entries if getattr(d, "robustness", None)]
+    if not rows:
+        return None
+    out: dict[str, Any] = {}
+    for key, pick, mag in (("phase_margin_deg", min, abs), ("gain_margin_db", min, abs),
+                           ("sensitivity_peak", max, lambda v: v)):
+        vals = [(r[key], i, r.get(key.rsplit("_", 1)[0] + "_corner") if key != "sensitivity_peak"
+                 else r.get("sensitivity_peak_corner")) for i, r in rows if r.get(key) is not None]
+        if vals:
+            v, i, corner = pick(vals, key=lambda t: mag(t[0]))
+            out[key] = {"value": v, "index": i, "corner": corner}
+    return out or None
