@@ -425,3 +425,27 @@ def test_page_one_plant_figures_match_hand_values(done):
     lo, hi = rho * (v0 + a_b * 0.5), rho * (v0 + a_a * 0.5)
     assert f"oil in chambers and lines {lo:.3g} … {hi:.3g} kg over the stroke" in text
     assert "Q_N = 40 l/min per land at Δp_N = 35 bar, f_v = 80 Hz" in text
+
+
+def test_summary_gives_the_worst_robustness_corner(done):
+    """results.json summary[].robust_worst is, over the points' own robustness entries, the smallest
+    |PM| (signed), the smallest |GM| and the largest Ms, with the point and corner it came from;
+    page 1 prints it in the robustness row."""
+    _, out = done
+    doc = json.loads((out / "results.json").read_text())
+    for row in doc["summary"]:
+        c = row["controller"]
+        rob = [(p["index"], p["designs"][c]["robustness"]) for p in doc["operating_points"]
+               if c in p["designs"] and p["designs"][c].get("robustness")]
+        w = row["robust_worst"]
+        if not rob:
+            assert w is None
+            continue
+        for key, corner, pick, mag in (("phase_margin_deg", "phase_margin_corner", min, abs),
+                                       ("gain_margin_db", "gain_margin_corner", min, abs),
+                                       ("sensitivity_peak", "sensitivity_peak_corner", max, float)):
+            i, r = pick(((i, r) for i, r in rob if r.get(key) is not None), key=lambda ir: mag(ir[1][key]))
+            assert (w[key]["value"], w[key]["index"], w[key]["corner"]) == (r[key], i, r[corner])
+    html = (out / "report.html").read_text(encoding="utf-8")
+    shown = any(r["robust_worst"] and r["categories"]["robustness"]["count"] == 0 for r in doc["summary"])
+    assert ("worst corner: PM" in html) == shown
