@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import jinja2
+import numpy as np
 
 from ..results import CONTROLLER_LABELS  # one table of the labels (re-exported: render.CONTROLLER_LABELS)
 from .plant_summary import halves, plant_key_figures, unit_text, unstated_rows, unstated_sources
@@ -254,10 +255,15 @@ def control_laws(result) -> list[dict[str, str]]:
         names = list(split_knobs(tab)[0])
         units = ", ".join(f"{n} [{_gain_unit(n, result)}]" for n in names)
         if "Kp" in tab:
-            law = ("u_v = u_v0 + Kp (b r − y) + Ki ∫(r − y) dt + Kd s/(Tf s + 1) (c r − y)"
+            # a term whose gain is 0 at every point is left out of the law and said so
+            zero = [k for k in ("Ki", "Kd") if k in tab and not np.any(np.asarray(tab[k], float))]
+            law = ("u_v = u_v0 + Kp (b r − y)" + ("" if "Ki" in zero else " + Ki ∫(r − y) dt")
+                   + ("" if "Kd" in zero else " + Kd s/(Tf s + 1) (c r − y)")
                    + (" − K_pL s/(s + w_hp) p_L" if "K_pL" in tab else ""))
             note = (f"y = {sig}, e = r − y; the pressure feedback subtracts (K_pL > 0 damps the hydraulic mode), "
                     "p_L = p_A − α p_B" if "K_pL" in tab else f"y = {sig}, e = r − y")
+            if zero:
+                note += "; " + " and ".join(zero) + " = 0 at every grid point (the term is left out)"
         elif "K_i" in tab:
             states = [n[2:] for n in names if n.startswith("K_") and n != "K_i"]
             law = ("u_v = u_v0 + z − Σ K_s (ŝ − s_0),  ż = K_i (r − " + sig + ")")
