@@ -69,16 +69,19 @@ def controller_exports(designs, scheduled, controllers, specs) -> dict[str, dict
 def trim_and_linearize(plant, positions, loads, load_axis):
     """LinearGrid over positions x loads (servo_design.linearization)."""
     from .linearization import linearize_grid
-    kw = {"load_pressures": loads} if load_axis == "p_L" else {"load_forces": loads}
-    return linearize_grid(plant, positions, outputs=("x_p",), **kw)
+    return linearize_grid(plant, positions, outputs=("x_p",), **_load_kw(loads, load_axis))
+
+
+def _load_kw(loads, load_axis) -> dict:
+    """The grid's second axis as linearize_grid takes it (load_pressures or load_forces)."""
+    return {"load_pressures": loads} if load_axis == "p_L" else {"load_forces": loads}
 
 
 def corner_grids(plant, positions, loads, load_axis, box) -> list:
     """The plants at the corners of the robustness box (analysis.robust), each trimmed and linearized
     at the grid's operating points: ``[(corner, LinearGrid), ...]`` (empty for an empty box)."""
     from .analysis import robust
-    kw = {"load_pressures": loads} if load_axis == "p_L" else {"load_forces": loads}
-    return robust.corner_grids(plant, positions, box, **kw)
+    return robust.corner_grids(plant, positions, box, **_load_kw(loads, load_axis))
 
 
 def config_corners(config, plant, positions, loads, load_axis) -> list:

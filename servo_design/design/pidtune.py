@@ -342,14 +342,12 @@ ROBUST_SPAN, ROBUST_CANDIDATES, ROBUST_STRIDE = 30.0, 40, 4
 def _highest_robust(omega, P, ph, specs, kind, plant_poles, kw, robust, lo_nom, ok_nom):
     """Per point the highest crossover index meeting the specs on the nominal and every perturbed
     plant, over the phase-margin targets of :data:`ROBUST_PM_EXTRA`: ``(index, found, specs)`` with
-    ``specs.phase_margin`` per point the target that gave it (the margin specs stay those of
+    ``specs.phase_margin_target`` per point the target that gave it (the margin specs stay those of
     ``specs``; only the crossover condition aims higher)."""
-    import dataclasses
     best, found, target = lo_nom.copy(), np.zeros(lo_nom.shape, bool), np.full(lo_nom.shape, specs.phase_margin)
     for extra in ROBUST_PM_EXTRA:
         t_ = min(specs.phase_margin + extra, 89.0)
-        idx, ok = _robust_band(omega, P, ph, specs, dataclasses.replace(specs, phase_margin=t_), kind, plant_poles,
-                               kw, robust, lo_nom, ok_nom)
+        idx, ok = _robust_band(omega, P, ph, specs, t_, kind, plant_poles, kw, robust, lo_nom, ok_nom)
         better = ok & (~found | (np.take_along_axis(omega, idx[:, None], -1)[:, 0]
                                  > np.take_along_axis(omega, best[:, None], -1)[:, 0]))
         best, target, found = np.where(better, idx, best), np.where(better, t_, target), found | ok
@@ -372,8 +370,8 @@ class _PointTarget:
         return getattr(self._specs, name)
 
 
-def _robust_band(omega, P, ph, specs, tspecs, kind, plant_poles, kw, robust, lo_nom, ok_nom):
-    """The highest robust crossover index with the crossover condition at ``tspecs.phase_margin``
+def _robust_band(omega, P, ph, specs, target, kind, plant_poles, kw, robust, lo_nom, ok_nom):
+    """The highest robust crossover index with the crossover condition at ``target`` [deg]
     (coarse screen, then the candidates just above the highest coarse one that passes)."""
     n_pts, n_w = P.shape
     rows = np.arange(n_pts)
@@ -381,7 +379,7 @@ def _robust_band(omega, P, ph, specs, tspecs, kind, plant_poles, kw, robust, lo_
     cand = _grid_index(omega, targets)
 
     def feasible(sel):
-        f = _evaluate(omega, P, ph, _PointTarget(specs, np.full(n_pts, tspecs.phase_margin)), kind, sel,
+        f = _evaluate(omega, P, ph, _PointTarget(specs, np.full(n_pts, target)), kind, sel,
                       plant_poles, light=True, robust=robust, **kw)["feas"]
         return f & ok_nom[:, None]
     coarse = np.arange(ROBUST_CANDIDATES - 1, -1, -ROBUST_STRIDE)[::-1]        # the top one included
