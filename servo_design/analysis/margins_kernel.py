@@ -64,13 +64,13 @@ def _nanmax(cur, v):
 def _unwrap_step(prev_raw, raw, corr):
     """One step of np.unwrap (period 2 pi, discont pi): the running correction after ``raw``."""
     dd = raw - prev_raw
+    if abs(dd) < math.pi:
+        # np.unwrap corrects nothing there; the common case, without the modulo
+        return corr
     ddmod = _npmod(dd + math.pi, _TWO_PI) - math.pi
     if ddmod == -math.pi and dd > 0.0:
         ddmod = math.pi
-    c = ddmod - dd
-    if abs(dd) < math.pi:
-        c = 0.0
-    return corr + c
+    return corr + (ddmod - dd)
 
 
 @njit(cache=True, inline="always")
