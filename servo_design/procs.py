@@ -156,3 +156,41 @@ def worker_pool(max_workers: int, method: str) -> ProcessPoolExecutor:
     main = threading.current_thread() is threading.main_thread()
     return ProcessPoolExecutor(max_workers=max_workers, mp_context=mp.get_context(method),
                                initializer=init_worker, initargs=(os.getpid(), main))
+
+
+def can_fork() -> bool:
+    """Whether this process may fork workers safely: a fork platform, not a daemonic pool worker
+    (which may not have children), and no other working (non-daemon) thread, beside which a fork
+    can deadlock (rich's refresh thread is a daemon; Dask's worker threads are not)."""
+    import multiprocessing as mp
+    return ("fork" in mp.get_all_start_methods() and not mp.current_process().daemon
+            and sum(not t.daemon for t in threading.enumerate()) == 1)
+
+
+_FORK_FUN = None
+
+
+def _call_forked(item):
+    return _FORK_FUN(item)
+
+
+def map_forked(fun, items, workers: int = 2) -> list:
+    """``[fun(x) for x in items]``, computed in ``workers`` forked processes that die with this one.
+
+    ``fun`` may be a closure: the workers inherit it by the fork, only the items and the results
+    are pickled. Serial where forking is not safe (:func:`can_fork`), with one worker or item, or
+    where the pool cannot be made (no resources); the results are the same either way.
+    """
+    global _FORK_FUN
+    items = list(items)
+    if workers > 1 and len(items) > 1 and can_fork():
+        from concurrent.futures.process import BrokenProcessPool
+        _FORK_FUN = fun
+        try:
+            with worker_pool(min(workers, len(items)), "fork") as ex:
+                return list(ex.map(_call_forked, items))
+        except (BrokenProcessPool, OSError):
+            pass
+        finally:
+            _FORK_FUN = None
+    return [fun(x) for x in items]

@@ -25,6 +25,7 @@ import numpy as np
 
 from .. import analysis as an
 from ..controller import with_computation_delay
+from ..procs import map_forked
 from . import pid as _pid
 from . import statefeedback as _sf
 from .griddata import _GridData, _for_loop, _grid_data, _meas_rows, _point, _trims
@@ -247,10 +248,14 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
         # robust design: the gain of the most damping on the worst plant is a floor, not the best
         # choice for the whole loop; per point the multiple whose robust crossover is highest wins
         best_k, best_wc = k_pl.copy(), np.full(N, -np.inf)
-        for f_ in ROBUST_PF_FACTORS:
+
+        def robust_crossover(f_):
             close_pressure_loop(k_pl * f_)
             r_ = tune(None, tspecs.phase_margin, np.arange(N))
-            wc_ = np.where(r_["feasible"], np.asarray(r_["wc"], float), -np.inf)
+            return np.where(r_["feasible"], np.asarray(r_["wc"], float), -np.inf)
+        # independent tunings: in forked processes on a large enough problem (each closes its own loop)
+        workers = design_workers() if N * (1 + len(robust)) >= PARALLEL_MIN_PLANTS else 1
+        for f_, wc_ in zip(ROBUST_PF_FACTORS, map_forked(robust_crossover, ROBUST_PF_FACTORS, workers)):
             better = wc_ > best_wc
             best_k, best_wc = np.where(better, k_pl * f_, best_k), np.where(better, wc_, best_wc)
         k_pl = best_k
@@ -275,13 +280,27 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
     band = 0.02 * (SETTLING_BAND_SHARE if position_i else 1.0)
     cands = {}
 
-    def evaluate(k, idx):
-        if k not in cands:
-            cands[k] = candidate(betas[k])
-        cd = cands[k]
+    def check(cd, idx):
         return _check_candidate(g, cd["mats"], cd["mats_d"], meas, specs, idx, cd["horizon"][idx],
                                 fast=cd["fast"][idx], settling_limit=cd["ts_limit"][idx], settling_band=band,
                                 robust=robust)
+    everywhere = np.arange(N)
+    checked = {}
+    if N * (1 + len(robust)) >= PARALLEL_MIN_PLANTS:
+        # every candidate is checked at every point (:func:`_choose`): independent work, spread over
+        # processes (the same computations, so the same numbers)
+        def tune_and_check(k):
+            cd = candidate(betas[k])
+            return cd, check(cd, everywhere)
+        for k, (cd, m_) in enumerate(map_forked(tune_and_check, range(len(betas)), design_workers())):
+            cands[k], checked[k] = cd, m_
+
+    def evaluate(k, idx):
+        if k not in cands:
+            cands[k] = candidate(betas[k])
+        if k in checked and np.array_equal(idx, everywhere):
+            return checked[k]
+        return check(cands[k], idx)
     def gains_of(k):
         if k not in cands:
             cands[k] = candidate(betas[k])
@@ -329,6 +348,19 @@ ROBUST_HP_RATIO = 0.25
 #: corner check then failed (no candidate there was robust).
 ROBUST_N_RES = 16
 ROBUST_PF_FACTORS = (1.0, 1.5, 2.25, 3.4)
+#: Plants (grid points times the nominal and the robustness corners) from which the PID candidates
+#: are tuned and checked in forked processes (:func:`design_workers`); below it the forks cost more
+#: than they save.
+PARALLEL_MIN_PLANTS = 32
+
+
+def design_workers() -> int:
+    """Processes for the design's candidates: ``$SERVO_DESIGN_DESIGN_WORKERS``, else min(2, cores)."""
+    import os
+    env = os.environ.get("SERVO_DESIGN_DESIGN_WORKERS")
+    return max(1, int(env)) if env else min(2, os.cpu_count() or 1)
+
+
 #: Pressure-feedback back-off where the tuned loop's exact margins stay short: factor per
 #: round and number of rounds.
 PF_BACKOFF, PF_BACKOFF_ROUNDS = 0.75, 3

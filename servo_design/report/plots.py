@@ -326,21 +326,16 @@ def make_figures(result, figdir: Path, workers: int | None = None) -> list[Figur
     other threads running).
     """
     global _JOB_RESULT, _JOBS
-    import multiprocessing as mp
     import os
     figdir = Path(figdir)
     jobs = figure_jobs(result)
-    import threading
-    # fork only where it is safe: a daemonic pool worker may not have children, and forking beside
-    # other working (non-daemon) threads can deadlock; rich's refresh thread is a daemon
-    can_fork = ("fork" in mp.get_all_start_methods() and not mp.current_process().daemon
-                and sum(not t.daemon for t in threading.enumerate()) == 1)
+    from ..procs import can_fork
     env = os.environ.get("SERVO_DESIGN_FIGURE_WORKERS")
     if workers is None:
         workers = int(env) if env else (min(2, os.cpu_count() or 1) if len(jobs) > 6 else 1)
     _JOB_RESULT, _JOBS = result, jobs
     try:
-        if workers > 1 and can_fork:
+        if workers > 1 and can_fork():
             from concurrent.futures.process import BrokenProcessPool
 
             from ..procs import worker_pool
