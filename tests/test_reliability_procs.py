@@ -258,15 +258,22 @@ def test_sweep_dask_kill9_leaves_no_process(tmp_path, tools):
     tool.kill_and_check()
 
 
-def test_run_figure_workers_kill9_leaves_no_process(tmp_path, tools):
-    """``run`` killed while its two forked figure workers draw: they die with the parent and the
-    caller's pipes reach EOF. The test hook SERVO_DESIGN_TEST_WORKER_SLEEP holds the workers in
-    the figure stage so that the kill lands there. Budget: about 15 s (the run's compute first)."""
+@pytest.mark.parametrize("stage", ["figures", "design"])
+def test_run_workers_kill9_leaves_no_process(tmp_path, tools, stage):
+    """``run`` killed while its two forked workers work, drawing figures or tuning the design's
+    candidates (the other stage serial): they die with the parent and the caller's pipes reach
+    EOF. The test hook SERVO_DESIGN_TEST_WORKER_SLEEP holds the workers in their stage so that
+    the kill lands there. Budget: about 15 s each (the run's compute first)."""
     cfg = tmp_path / "cfg.yaml"
-    cfg.write_text(yaml.safe_dump(mutated({}), sort_keys=False))
-    tool = tools(["run", str(cfg), "--out", str(tmp_path / "out"), "--quiet"], tmp_path,
-                 {"SERVO_DESIGN_FIGURE_WORKERS": "2", procs.SLEEP_ENV: "120"})
-    tool.wait_for("two figure workers", lambda: len(tool.descendants()) >= 2)
+    # four positions: with the eight robustness corners the design is large enough to fork
+    grid = {"operating_grid.positions": ["100 mm", "200 mm", "300 mm", "400 mm"]} if stage == "design" else {}
+    cfg.write_text(yaml.safe_dump(mutated(grid), sort_keys=False))
+    env = {"SERVO_DESIGN_FIGURE_WORKERS": "2" if stage == "figures" else "1",
+           "SERVO_DESIGN_DESIGN_WORKERS": "2" if stage == "design" else "1", procs.SLEEP_ENV: "120"}
+    tool = tools(["run", str(cfg), "--out", str(tmp_path / "out"), "--quiet"], tmp_path, env)
+    tool.wait_for(f"two {stage} workers", lambda: len(tool.descendants()) >= 2)
     time.sleep(0.5)     # let them reach their initializer (a kill before it is covered by getppid)
     assert len(tool.descendants()) == 2
+    if stage == "design":
+        assert not (tmp_path / "out" / "timings.json").exists()     # killed before the run ended
     tool.kill_and_check()
