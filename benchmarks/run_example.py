@@ -35,6 +35,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ROOT / "configs" / "industrial-63-36.yaml"
 BUDGET_S = 60.0
@@ -82,8 +84,32 @@ def main(argv=None) -> int:
             print(f"  {name:30s} {v:7.2f} s  ({100 * v / total:4.1f} %)")
         print(f"  {'total run':30s} {total:7.2f} s = {total / BUDGET_S:.2f} x the {BUDGET_S:.0f} s budget; "
               f"{1e3 * total / n_pts:.0f} ms per grid point")
-        print_verification_share(res, total)
+        print_verification_share(res, total, robust_design_extra(cfg) if k == 0 else None)
     return 0
+
+
+def robust_design_extra(cfg) -> float:
+    """Seconds the robustness corners add to the design stage: the run's design (robust over the
+    corners of ``design.robustness``) less the same design without them, on the run's grid, each
+    the faster of two runs in this process."""
+    import servo_design as sd
+    plant, specs = cfg.build_plant(), cfg.design_specs()
+    kw = ({"load_pressures": cfg.grid_load_pressures} if cfg.grid_load_pressures is not None
+          else {"load_forces": cfg.grid_load_forces} if cfg.grid_load_forces is not None else {})
+    outputs = tuple(specs.measured)
+    grid = sd.linearize_grid(plant, cfg.grid_positions, outputs=outputs, **kw)
+    box = dict(cfg.robustness or {})
+    if not any(v > 0 for v in box.values()):
+        return 0.0
+    corners = [g for _, g in sd.corner_grids(plant, cfg.grid_positions, box, outputs=outputs, **kw)]
+    best = {}
+    for robust in (None, corners, None, corners):
+        t0 = time.perf_counter()
+        sd.design_grid(grid, specs, list(cfg.controllers), robust=robust)
+        dt = time.perf_counter() - t0
+        key = robust is not None
+        best[key] = min(best.get(key, np.inf), dt)
+    return best[True] - best[False]
 
 
 def _timed_cli_run(tree: Path, config: Path, out: Path, formats: str) -> tuple[float, dict]:
@@ -153,20 +179,28 @@ def compare(rev: str, config: Path, formats: str, warmup: bool = True) -> int:
 VERIFICATION_BUDGET = 0.30
 
 
-def print_verification_share(res, total: float) -> None:
+def print_verification_share(res, total: float, design_extra: float | None = None) -> None:
     """The nonlinear verification (grid points and midpoints) and robustness stages against the rest of the run.
 
     "Adds" is measured against the run without them: their time over (total - their time). The
     number of nonlinear runs and the simulated time per wall second show what the stage does.
+    ``design_extra`` [s] (:func:`robust_design_extra`): what designing against the robustness
+    corners adds inside the design stage; it counts as robustness time.
     """
     keys = [k for k in res.timings if k.startswith("nonlinear verification") or "robust" in k]
     t_v = sum(res.timings[k] for k in keys)
+    t_sim = sum(res.timings[k] for k in keys if k.startswith("nonlinear verification"))
+    if design_extra is not None:
+        print(f"  robust design: the corners add {design_extra:.2f} s to the design stage (measured apart, the "
+              f"faster of two designs with and without them)")
+        t_v += design_extra
+        keys.append("robust design")
     rest = max(total - t_v, 1e-9)
     runs = list(res.verification_runs) + list(getattr(res, "midpoints", []) or [])
     sim_s = sum(float(r.metrics.get("horizon_s") or 0.0) for r in runs)
     print(f"  verification + robustness ({', '.join(keys)}): {t_v:.2f} s for {len(runs)} nonlinear runs "
           f"({len(res.verification_runs)} at grid points, {len(runs) - len(res.verification_runs)} between them; "
-          f">= {sim_s:.1f} s simulated, {sim_s / max(t_v, 1e-9):.0f}x real time)")
+          f">= {sim_s:.1f} s simulated in {t_sim:.2f} s, {sim_s / max(t_sim, 1e-9):.0f}x real time)")
     print(f"  adds {100 * t_v / rest:.1f} % to the rest of the run ({rest:.2f} s); budget "
           f"{100 * VERIFICATION_BUDGET:.0f} % -> ratio {t_v / rest / VERIFICATION_BUDGET:.2f} of the budget")
 
