@@ -166,16 +166,21 @@ def _evaluate(omega, P, ph, specs, kind, cand, plant_poles, light=False, L_extra
         K = 1.0 / np.abs(Pc * shape_response(wi, wd, 1j * wcc))
         om = omega[:, None, :]
 
-        def loop(Pm, Le, s_):
-            L_ = K[..., None] * shape_response(wi[..., None], wd[..., None], s_[:, None, :]) * Pm[:, None, :]
+        def controller(s_):
+            return K[..., None] * shape_response(wi[..., None], wd[..., None], s_[:, None, :])
+
+        def loop(Pm, Le, C_):
+            L_ = C_ * Pm[:, None, :]
             if Le is not None:
                 # P is the outer plant P_x / (1 + L_pf): at the valve L = C P_x + L_pf
                 L_ = L_ * (1.0 + Le[:, None, :]) + Le[:, None, :]
             return L_
-        L = loop(P, L_extra, np.broadcast_to(sc, P.shape))
+        # the controller's response, once: the nominal loop and every perturbed plant's use it
+        C = controller(np.broadcast_to(sc, P.shape))
+        L = loop(P, L_extra, C)
         m = an.margins_light(om, L) if light else an.margins_batch(om, L)
         if cont is not None:
-            m2 = an.margins_light(om, loop(cont[0], cont[1], np.broadcast_to(1j * omega, P.shape)))
+            m2 = an.margins_light(om, loop(cont[0], cont[1], controller(np.broadcast_to(1j * omega, P.shape))))
             m = dict(m)
             for k_ in ("pm", "pm_abs", "gm_up"):
                 m[k_] = np.minimum(m[k_], m2[k_])
@@ -198,8 +203,7 @@ def _evaluate(omega, P, ph, specs, kind, cand, plant_poles, light=False, L_extra
         if pt.size == 0:
             break
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            s_q = np.broadcast_to(sc, P.shape)[pt]
-            L_q = K[pt, cd, None] * shape_response(wi[pt, cd, None], wd[pt, cd, None], s_q) * rp.P[pt]
+            L_q = C[pt, cd] * rp.P[pt]
             if rp.L_extra is not None:
                 L_q = L_q * (1.0 + rp.L_extra[pt]) + rp.L_extra[pt]
             # Ms first (a minimum of |1 + L|, the cheapest test and the one perturbed plants fail most)
