@@ -13,6 +13,7 @@ margins were evaluated, and step responses), and each is priced at what python-c
 """
 from __future__ import annotations
 
+import os
 import sys
 import tempfile
 import time
@@ -26,9 +27,12 @@ from servo_design import analysis as an
 from servo_design import margins as mgn
 from servo_design.analysis.loops import plant_for
 from servo_design.design import DesignSpecs
-from servo_design.design.schedule import check_between_points, design_grid, schedule
+from servo_design.design.schedule import check_between_points, design_grid, design_workers, schedule
 from servo_design.linearization import linearize_grid
 from servo_design.plant import HydraulicServoPlant
+
+
+WORKERS_ENV = "SERVO_DESIGN_DESIGN_WORKERS"
 
 
 def main(n: int = 20) -> None:
@@ -41,11 +45,18 @@ def main(n: int = 20) -> None:
     grid = linearize_grid(plant, xs, load_pressures=pls)
     design_grid(linearize_grid(plant, xs[:2], load_pressures=pls[:2]), specs, methods=("pid", "lqi"))  # warm-up
     times, counts = {}, {}
+    print(f"design workers: {design_workers()} (the PID's candidates; $SERVO_DESIGN_DESIGN_WORKERS)")
     for method in ("pid", "lqi"):
-        with _Counting() as c:
-            t0 = time.perf_counter()
-            gd = design_grid(grid, specs, methods=(method,))
-            times[method] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        gd = design_grid(grid, specs, methods=(method,))
+        times[method] = time.perf_counter() - t0
+        # the work is counted on a serial run of the same design: forked workers' calls are not seen here
+        os.environ[WORKERS_ENV], saved = "1", os.environ.get(WORKERS_ENV)
+        try:
+            with _Counting() as c:
+                design_grid(grid, specs, methods=(method,))
+        finally:
+            os.environ.pop(WORKERS_ENV) if saved is None else os.environ.__setitem__(WORKERS_ENV, saved)
         counts[method] = c.counts
         mg = gd[method]
         w = gd.worst_case(method)

@@ -392,6 +392,8 @@ def _achieved(d: DesignEntry, key: str):
         return _worse_min(d.bandwidth_hz, sm.get("bandwidth_hz"))
     if key == "crossover":
         return _worse_min(d.crossover_hz, sm.get("crossover_hz"))
+    if key == "sensitivity_peak":
+        return _worse_max(d.sensitivity_peak, sm.get("sensitivity_peak"))
     if key == "overshoot":
         return d.step.get("overshoot_pct")
     if key == "settling_time":
@@ -410,6 +412,11 @@ def _worse_margin(a, b):
 def _worse_min(a, b):
     vals = [v for v in (a, b) if v is not None]
     return min(vals) if vals else None
+
+
+def _worse_max(a, b):
+    vals = [v for v in (a, b) if v is not None]
+    return max(vals) if vals else None
 
 
 def severity_key(d: DesignEntry) -> tuple:

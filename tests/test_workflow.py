@@ -449,3 +449,27 @@ def test_summary_gives_the_worst_robustness_corner(done):
     html = (out / "report.html").read_text(encoding="utf-8")
     shown = any(r["robust_worst"] and r["categories"]["robustness"]["count"] == 0 for r in doc["summary"])
     assert ("worst corner: PM" in html) == shown
+
+
+def test_summary_gives_the_largest_sensitivity_peak(done):
+    """Page 1's spec table has an Ms row: summary[].specs 'sensitivity_peak' is the largest Ms over
+    the points, of the continuous loop and of the sampled one, with its point; a point above the
+    spec makes the row fail."""
+    _, out = done
+    doc = json.loads((out / "results.json").read_text())
+    for row in doc["summary"]:
+        c = row["controller"]
+        spec = next(s for s in row["specs"] if s["key"] == "sensitivity_peak")
+        vals = []
+        for p in doc["operating_points"]:
+            d = p["designs"].get(c)
+            if d is None:
+                continue
+            vals += [(v, p["index"]) for v in (d.get("sensitivity_peak"), (d.get("sampled") or {}).get("sensitivity_peak"))
+                     if v is not None]
+        v, i = max(vals)
+        assert (spec["worst"], spec["worst_index"]) == (v, i)
+        limit = doc["parameters"]["design"]["specs"]["sensitivity_peak"]
+        if v > limit:
+            assert spec["met"] is False
+    assert "Sensitivity peak Ms" in (out / "report.html").read_text(encoding="utf-8")

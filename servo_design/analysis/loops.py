@@ -71,6 +71,7 @@ _SPEC_ROWS = (("phase_margin", "Phase margin", "deg", "min", 1.0),
               ("gain_margin", "Gain margin", "dB", "min", 1.0),
               ("bandwidth", "Closed-loop bandwidth", "Hz", "min", 1.0),
               ("crossover", "Gain crossover", "Hz", "min", 1.0),
+              ("sensitivity_peak", "Sensitivity peak Ms", "", "max", 1.0),
               ("overshoot", "Step overshoot", "%", "max", 100.0),
               ("settling_time", "Settling time (2 %)", "s", "max", 1.0))
 
