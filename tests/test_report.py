@@ -437,3 +437,13 @@ def test_step_figure_holds_the_linear_prediction_and_lets_a_diverging_one_run_of
     lo, hi = fig.axes[0].get_ylim()
     assert hi < 10.0                                                          # mm: the run's scale
     assert any("leaves the axes" in txt.get_text() and tr.label in txt.get_text() for txt in fig.texts)
+
+
+def test_family_figures_outline_failing_points_only_when_some_pass():
+    """The red outline of the family figures marks the failing points among passing ones; when every
+    point fails it would mark all and hide the curves, so none is drawn and the legend says so."""
+    from servo_design.report.families import marked
+    assert marked([True, False, True]) == [True, False, True]
+    assert marked([True, True]) == [False, False]
+    assert marked([False, False]) == [False, False]
+    assert marked([]) == []

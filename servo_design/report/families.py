@@ -3,7 +3,8 @@
 Colour is the piston position x_p (a colour bar with the grid's positions), line
 style (and, for poles, the marker) the load of the point (a legend), so that a
 curve names its point. Points that fail the verdict of that controller are
-drawn on top over a thick red outline. Every curve of a kind is one
+drawn on top over a thick red outline, unless every point fails (then the outline tells
+nothing and would hide the curves; the legend says so). Every curve of a kind is one
 ``LineCollection`` (one artist, not one per point: the figures stay fast on
 large grids).
 """
@@ -41,9 +42,16 @@ def members(result, c: str) -> list[tuple]:
     return out
 
 
+def marked(fail_mask) -> list:
+    """The failing points to outline: all of ``fail_mask``, or none when every point fails."""
+    fail_mask = [bool(f) for f in fail_mask]
+    return [False] * len(fail_mask) if fail_mask and all(fail_mask) else fail_mask
+
+
 def _collections(ax, curves, fail_mask, colors, styles, lw=1.0):
     """Draw ``curves`` ((n_k, 2) arrays) as collections: all, then the failing ones on top over red."""
     from matplotlib.collections import LineCollection
+    fail_mask = marked(fail_mask)
     ok = [k for k in range(len(curves)) if not fail_mask[k]]
     bad = [k for k in range(len(curves)) if fail_mask[k]]
     if ok:
@@ -56,8 +64,9 @@ def _collections(ax, curves, fail_mask, colors, styles, lw=1.0):
                                          linestyles=[styles[k] for k in bad], linewidths=lw + 0.3, zorder=4))
 
 
-def _key(fig, result, rect, n_fail: int, markers: bool = False) -> None:
-    """The colour bar of x_p (ticks at the grid positions) and the legend of the loads and of failing."""
+def _key(fig, result, rect, n_fail: int, markers: bool = False, n_all: int | None = None) -> None:
+    """The colour bar of x_p (ticks at the grid positions) and the legend of the loads and of failing
+    (``n_fail`` of the ``n_all`` points drawn; all failing: said in words, no outline)."""
     from matplotlib.colors import BoundaryNorm, ListedColormap
     from matplotlib.cm import ScalarMappable
     from matplotlib.lines import Line2D
@@ -78,10 +87,10 @@ def _key(fig, result, rect, n_fail: int, markers: bool = False) -> None:
     handles = [Line2D([], [], color="0.25", lw=1.2, ls=STYLES[j % len(STYLES)],
                       marker=MARKERS[j % len(MARKERS)] if markers else None, ms=4,
                       label=f"{sym} = {y[j]:.3g} {unit}") for j in range(nl)]
-    handles.append(Line2D([], [], color="0.25", lw=1.3, path_effects=None, label=f"fails the verdict ({n_fail})"))
-    handles[-1].set_color(FAIL)
-    handles[-1].set_linewidth(3.5)
-    handles[-1].set_alpha(0.6)
+    if n_all is not None and n_fail == n_all and n_all > 0:
+        handles.append(Line2D([], [], lw=0, label=f"every point ({n_all}) fails\nthe verdict"))
+    else:
+        handles.append(Line2D([], [], color=FAIL, lw=3.5, alpha=0.6, label=f"fails the verdict ({n_fail})"))
     fig.legend(handles=handles, loc="upper right", bbox_to_anchor=(1.0 - 0.02, rect[1] - 0.02), fontsize=6.5,
                frameon=False, handlelength=2.6)
 
@@ -117,7 +126,7 @@ def fig_family_bode(result, c):
     ap.set_xlabel("frequency [Hz]")
     am.set_title(f"{clabel(c)}: loop L at all {len(mem)} grid points")
     _adjust(fig, l=0.65, r=1.6, b=0.45, t=0.3, hspace=0.08)
-    _key(fig, result, _fig_key_layout(fig), sum(fail))
+    _key(fig, result, _fig_key_layout(fig), sum(fail), n_all=len(fail))
     return fig
 
 
@@ -141,13 +150,14 @@ def fig_family_locus(result, c):
         dom.append(dominant_radius(cl, L.ol_zeros / (2 * np.pi)))
     for ax in (af, az):
         _collections(ax, branches, [False] * len(branches), bcol, bsty, lw=0.7)
-        for p, L, bad, col, j in sorted(mem, key=lambda m: m[2]):       # failing poles on top
+        outline = marked([m[2] for m in mem])
+        for (p, L, _, col, j), bad in sorted(zip(mem, outline), key=lambda mb: mb[1]):   # failing poles on top
             cl = L.cl_poles / (2 * np.pi)
             ax.plot(cl.real, cl.imag, ls="none", marker=MARKERS[j % len(MARKERS)], ms=5.5 if bad else 4,
                     mfc=col, mec=FAIL if bad else col, mew=1.0 if bad else 0.5, zorder=6 if bad else 5)
     locus_views(af, az, full, dom, f"{clabel(c)}: root loci, full view", "dominant poles (markers: k = 1)")
     _adjust(fig, l=0.6, r=1.6, b=0.5, t=0.3, wspace=0.35)
-    _key(fig, result, _fig_key_layout(fig), sum(m[2] for m in mem), markers=True)
+    _key(fig, result, _fig_key_layout(fig), sum(m[2] for m in mem), markers=True, n_all=len(mem))
     return fig
 
 
@@ -196,5 +206,5 @@ def fig_family_steps(result, c):
         ax.set_title(title)
     al.set_ylabel("output / step size [-]")
     _adjust(fig, l=0.6, r=1.6, b=0.5, t=0.3, wspace=0.25)
-    _key(fig, result, _fig_key_layout(fig), sum(fail))
+    _key(fig, result, _fig_key_layout(fig), sum(fail), n_all=len(fail))
     return fig

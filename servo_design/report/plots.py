@@ -243,7 +243,7 @@ def figure_jobs(result) -> list[tuple]:
         lab, n = clabel(c), sum(1 for p in result.points if c in (result.loops.get(p.index) or {}))
         where = "θ" if result.is_motor else "x_p"
         key = (f"Colour: {where} (colour bar); line style: the load (legend); thick red outline, drawn on top: a "
-               f"point where {lab} fails the verdict.")
+               f"point where {lab} fails the verdict (none when every point fails: the legend says so).")
         jobs.append((f"family_{_safe(c)}_bode", "families", f"Open-loop Bode at every grid point: {lab}",
                      f"The loop L broken at the valve command at all {n} grid points. {key}", None,
                      fig_family_bode, (c,)))
