@@ -15,6 +15,7 @@ import numpy as np
 
 from ..config import MAX_SIM_SAMPLES
 from ..datafiles import DataFileError, read_header, read_signals
+from ..linearization import signal_unit
 
 #: Signals a fit compares, in this order.
 MEASURED = ("x_p", "v_p", "p_A", "p_B", "p_S")
@@ -23,9 +24,9 @@ REST_SAMPLES = 50
 
 
 def signal_units(motor: bool) -> dict[str, str]:
-    """SI unit of each data column (a motor's position is an angle, its force a torque)."""
-    return {"x_p": "rad" if motor else "m", "v_p": "rad/s" if motor else "m/s", "p_A": "Pa", "p_B": "Pa",
-            "p_S": "Pa", "F_ext": "N*m" if motor else "N", "u_v": ""}
+    """SI unit of each data column (a motor's position is an angle, its force a torque), as
+    :func:`servo_design.linearization.signal_unit` names them; the valve command reads as a plain number."""
+    return {**{k: signal_unit(k, motor) for k in (*MEASURED, "F_ext")}, "u_v": ""}
 
 
 @dataclass
