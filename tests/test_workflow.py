@@ -204,9 +204,10 @@ def test_loop_data_is_consistent(done):
         assert bw is not None and L.cl_mag_db is not None, (d.index, bw, L.cl_mag_db is None)
         assert np.interp(np.log(bw), np.log(L.freq_hz), L.cl_mag_db) == pytest.approx(
             L.cl_mag_db[0] - 20 * np.log10(np.sqrt(2)), abs=0.1)
-        # the Bode data cross 0 dB where the analysis says the crossover is
-        if L.crossover_hz is not None:
-            assert np.interp(np.log(L.crossover_hz), np.log(L.freq_hz), L.mag_db) == pytest.approx(0.0, abs=0.3)
+        # the Bode data cross 0 dB where the analysis says the crossover is (a PID loop on an
+        # integrating plant has one: a missing one fails here instead of skipping the check)
+        assert L.crossover_hz is not None, d.index
+        assert np.interp(np.log(L.crossover_hz), np.log(L.freq_hz), L.mag_db) == pytest.approx(0.0, abs=0.3)
 
 
 def test_nonlinear_verification_ran_for_each_scenario(done):
