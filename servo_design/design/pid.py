@@ -26,7 +26,7 @@ from ..linearization import hydraulic_mode
 from .models import LinearPoint, as_point
 from .specs import Design, DesignSpecs, check_specs
 from .pidtune import (BETA_I, KINDS, MAX_INTEGRAL_LAG, N_FILTER, ROBUST_CANDIDATES, ROBUST_PM_EXTRA, ROBUST_SPAN,
-                      ROBUST_STRIDE, RobustPlant, _PointTarget, _evaluate, _feasible, _grid_index,
+                      ROBUST_STRIDE, RobustPlant, _evaluate, _feasible, _grid_index,
                       _highest_feasible, _highest_robust, _lead_ratio, _robust_band, _stable_candidates,
                       _violation, parallel_gains, pid_response, shape_response, structure_at, tune_batch,
                       tune_bisect)  # noqa: F401

@@ -137,7 +137,7 @@ def _stable_candidates(swing, plant_poles, kind, wd, omega):
 
 
 def _evaluate(omega, P, ph, specs, kind, cand, plant_poles, light=False, L_extra=None, w_filter_max=None,
-              beta=None, s_ctrl=None, cont=None, clamp=False, robust=()):
+              beta=None, s_ctrl=None, cont=None, clamp=False, robust=(), target=None):
     """Candidates ``cand`` (n_pts, n_c grid indices) as crossovers: gains, margins, feasibility.
 
     ``L_extra`` (n_pts, n_w): a fixed inner feedback path added to the loop broken at the
@@ -149,13 +149,15 @@ def _evaluate(omega, P, ph, specs, kind, cand, plant_poles, light=False, L_extra
     loop); ``cont = (P_c, L_extra_c)``: the continuous loop a candidate must meet the
     specs on as well. ``robust``: perturbed plants (:class:`RobustPlant`, on the same grid) the
     candidate, its gains fixed by the nominal crossover conditions, must meet the margin specs
-    on as well (stable, |PM|, |GM_dB|, Ms): the robustness box of the verdict.
+    on as well (stable, |PM|, |GM_dB|, Ms): the robustness box of the verdict. ``target`` [deg]
+    (scalar or per point): the phase margin the crossover condition aims at (default the spec's;
+    the margin specs a candidate must meet stay those of ``specs``).
     """
     wc = np.take_along_axis(omega, cand, -1)
     sc = 1j * omega if s_ctrl is None else s_ctrl
     wcc = np.take_along_axis(sc, cand, -1).imag
     Pc = np.take_along_axis(P, cand, -1)
-    target = np.asarray(getattr(specs, "phase_margin_target", specs.phase_margin), float)
+    target = np.asarray(specs.phase_margin if target is None else target, float)
     target = target.reshape(target.shape + (1,) * (cand.ndim - target.ndim)) if target.ndim else target
     phi_c = np.radians(-180.0 + target) - np.take_along_axis(ph, cand, -1)
     phi_c = np.mod(phi_c + np.pi, 2 * np.pi) - np.pi
@@ -273,11 +275,11 @@ def tune_bisect(omega, P, specs: DesignSpecs, kind="pid", plant_poles=None, iter
     omega = np.broadcast_to(np.asarray(omega, float), P.shape)
     ph = np.unwrap(np.angle(P), axis=-1)
     lo, ok_lo = _highest_feasible(omega, P, ph, specs, kind, plant_poles, kw, iters, log_scan=bool(robust))
-    tspecs = specs
+    target = None
     if robust:
-        lo, ok_lo, tspecs = _highest_robust(omega, P, ph, specs, kind, plant_poles, kw, robust, lo, ok_lo)
+        lo, ok_lo, target = _highest_robust(omega, P, ph, specs, kind, plant_poles, kw, robust, lo, ok_lo)
     kw["robust"] = robust
-    ev = _evaluate(omega, P, ph, tspecs, kind, lo[:, None], plant_poles, **kw)
+    ev = _evaluate(omega, P, ph, specs, kind, lo[:, None], plant_poles, target=target, **kw)
     Kp, Ki, Kd, Tf = parallel_gains(ev["K"][:, 0], ev["wi"][:, 0], ev["wd"][:, 0])
     res = {"Kp": Kp, "Ki": Ki, "Kd": Kd, "Tf": Tf, "wc": ev["wc"][:, 0], "feasible": ok_lo & ev["feas"][:, 0],
            "violation": ev["viol"][:, 0]}
@@ -345,9 +347,9 @@ ROBUST_SPAN, ROBUST_CANDIDATES, ROBUST_STRIDE = 30.0, 40, 4
 
 def _highest_robust(omega, P, ph, specs, kind, plant_poles, kw, robust, lo_nom, ok_nom):
     """Per point the highest crossover index meeting the specs on the nominal and every perturbed
-    plant, over the phase-margin targets of :data:`ROBUST_PM_EXTRA`: ``(index, found, specs)`` with
-    ``specs.phase_margin_target`` per point the target that gave it (the margin specs stay those of
-    ``specs``; only the crossover condition aims higher)."""
+    plant, over the phase-margin targets of :data:`ROBUST_PM_EXTRA`: ``(index, found, target)`` with
+    ``target`` [deg] per point the crossover condition's target that gave it (the margin specs stay
+    those of ``specs``; only the crossover condition aims higher)."""
     best, found, target = lo_nom.copy(), np.zeros(lo_nom.shape, bool), np.full(lo_nom.shape, specs.phase_margin)
     for extra in ROBUST_PM_EXTRA:
         t_ = min(specs.phase_margin + extra, 89.0)
@@ -355,23 +357,12 @@ def _highest_robust(omega, P, ph, specs, kind, plant_poles, kw, robust, lo_nom, 
         better = ok & (~found | (np.take_along_axis(omega, idx[:, None], -1)[:, 0]
                                  > np.take_along_axis(omega, best[:, None], -1)[:, 0]))
         best, target, found = np.where(better, idx, best), np.where(better, t_, target), found | ok
-    return best, found, _PointTarget(specs, target)
+    return best, found, target
 
 
 #: Extra phase margin [deg] the crossover condition aims at in the robust search (the margin
 #: specs themselves unchanged): a perturbed plant loses margin the nominal loop must have in hand.
 ROBUST_PM_EXTRA = (0.0, 6.0, 12.0)
-
-
-class _PointTarget:
-    """Specs whose phase-margin target differs per point (broadcast against (n_pts, ...)); every
-    other field is the wrapped specs'. The crossover condition reads ``phase_margin_target``."""
-
-    def __init__(self, specs, target):
-        self._specs, self.phase_margin_target = specs, np.asarray(target, float)
-
-    def __getattr__(self, name):
-        return getattr(self._specs, name)
 
 
 def _robust_band(omega, P, ph, specs, target, kind, plant_poles, kw, robust, lo_nom, ok_nom):
@@ -383,8 +374,8 @@ def _robust_band(omega, P, ph, specs, target, kind, plant_poles, kw, robust, lo_
     cand = _grid_index(omega, targets)
 
     def feasible(sel):
-        f = _evaluate(omega, P, ph, _PointTarget(specs, np.full(n_pts, target)), kind, sel,
-                      plant_poles, light=True, robust=robust, **kw)["feas"]
+        f = _evaluate(omega, P, ph, specs, kind, sel, plant_poles, light=True, robust=robust, target=target,
+                      **kw)["feas"]
         return f & ok_nom[:, None]
     coarse = np.arange(ROBUST_CANDIDATES - 1, -1, -ROBUST_STRIDE)[::-1]        # the top one included
     f = feasible(cand[:, coarse])
