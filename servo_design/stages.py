@@ -84,9 +84,14 @@ def corner_grids(plant, positions, loads, load_axis, box) -> list:
     return robust.corner_grids(plant, positions, box, **_load_kw(loads, load_axis))
 
 
+def robustness_box(config) -> dict:
+    """The config's robustness box (``design.robustness``): relative variation per key; empty: none."""
+    return dict(getattr(config, "robustness", None) or {})
+
+
 def config_corners(config, plant, positions, loads, load_axis) -> list:
-    """:func:`corner_grids` of the config's robustness box (``design.robustness``; empty: none)."""
-    box = dict(getattr(config, "robustness", None) or {})
+    """:func:`corner_grids` of the config's robustness box (:func:`robustness_box`; empty: none)."""
+    box = robustness_box(config)
     return corner_grids(plant, positions, loads, load_axis, box) if any(v > 0 for v in box.values()) else []
 
 

@@ -34,7 +34,7 @@ from .progress import Progress, StageTimer
 from .results import CONTROLLER_LABELS, DetailPoint, RunResult, dedupe
 from .sim.scenarios import sensor_from_config
 from .stages import (check_between, controller_exports, design_points, gain_tables, point_entries, refined_grid,
-                     robustness_check, schedule_design, trim_and_linearize, grid_axes, config_corners)
+                     robustness_check, schedule_design, trim_and_linearize, grid_axes, config_corners, robustness_box)
 from .verdict import CATEGORIES, STEP_TYPES, assemble
 from .verification import local_checks, short_list, trace_warnings, verify_all, verify_midpoints
 
@@ -126,7 +126,7 @@ def compute(config, progress: Progress | None = None, timer: StageTimer | None =
     specs_obj = config.design_specs()
     spec_table = spec_rows(specs_obj)
     controllers = list(config.controllers)
-    box = dict(getattr(config, "robustness", None) or {})
+    box = robustness_box(config)
     prog.stage("Robustness corners", total=1)
     with timer("robustness"):
         corners = config_corners(config, plant, positions, loads, load_axis)
