@@ -34,6 +34,10 @@
 #   design.robustness (default box: E' -+30 %, mass -+20 %, valve frequency -+20 %)
 #   reaches 1.6-3.4 Hz and does not meet these specs at any point: the report
 #   says where and by how much (kept as asked, not relaxed to what passes).
+#   Reference shaping would not rescue the 0.3 s: even an ideal two-degree-of-
+#   freedom path (the step of the same loop without its integral, no overshoot)
+#   settles in 0.29-0.45 s at these gains, above 0.3 s at 14 of the 15 points
+#   (continuous linear models).
 # - friction: Stribeck parameters of the order measured on industrial
 #   cylinders with standard seals (assumption; identify them on the machine).
 
