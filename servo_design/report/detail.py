@@ -1,11 +1,11 @@
 """Figures of a detail point: Bode of L with every crossover, |S| and |T|, root locus, steps.
 
-Read-only on the result, like :mod:`servo_design.report.plots` (whose figure
-reuse, fixed margins and colours these share). The numbers written on the
-figures are those of the report's tables, formatted by the same rules
-(:func:`servo_design.report.render.fmt_num`): the Bode's crossover labels read
-as the crossing list under the point's table, Ms and the bandwidth as the
-table's columns.
+Read-only on the result, like every report figure (the figure reuse, fixed
+margins and colours are those of :mod:`servo_design.report.figure_base`). The
+numbers written on the figures are those of the report's tables, formatted by
+the same rules (:func:`servo_design.report.render.fmt_num`): the Bode's
+crossover labels read as the crossing list under the point's table, Ms and the
+bandwidth as the table's columns.
 """
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from ..verdict import SETTLING_BAND   # the settling band of the step figures: the verdict's
-from .plots import COLORS, _adjust, _figure, clabel, log_minor_ticks
+from .figure_base import COLORS, _adjust, _figure, clabel, log_minor_ticks
 
 #: Damping ratios of the root-locus grid (rays from the origin).
 ZETA_GRID = (0.1, 0.2, 0.3, 0.5, 0.7, 0.9)
@@ -361,7 +361,7 @@ def fig_steps(result, d):
     requirement bands; the valve command; the chamber pressures. Every controller on one time window."""
     from matplotlib.ticker import MaxNLocator, ScalarFormatter
 
-    from .plots import _signal_axis
+    from .figure_base import _signal_axis
     by_sc: dict[str, list] = {}
     for tr in d.traces:
         by_sc.setdefault(tr.label, []).append(tr)

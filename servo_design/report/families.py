@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .plots import _adjust, _axes_info, _figure, clabel, log_minor_ticks
+from .envelope import _axes_info
+from .figure_base import _adjust, _figure, clabel, log_minor_ticks
 
 #: Line styles and pole markers by load index (they repeat beyond six loads).
 STYLES = ("-", (0, (5, 2)), (0, (1, 1.5)), (0, (6, 2, 1, 2)), (0, (2, 3)), (0, (8, 2, 1, 2, 1, 2)))
@@ -76,7 +77,7 @@ def _key(fig, result, rect, n_fail: int, markers: bool = False, n_all: int | Non
     edges = np.arange(nx + 1) - 0.5
     sm = ScalarMappable(norm=BoundaryNorm(edges, nx), cmap=ListedColormap(point_colors(nx)))
     cb = fig.colorbar(sm, cax=cax, ticks=np.arange(nx))
-    from .plots import _tick_labels
+    from .figure_base import _tick_labels
     step = max(1, int(np.ceil(nx / 12)))
     labels = _tick_labels(x)
     cb.set_ticks(np.arange(0, nx, step), labels=[labels[k] for k in range(0, nx, step)])

@@ -231,7 +231,7 @@ def knob_rows(result) -> list[dict[str, Any]]:
     import numpy as np
 
     from ..results import split_knobs
-    from .plots import _gain_unit
+    from .schedule import _gain_unit
     rows = []
     for c in result.controllers:
         for name, tab in split_knobs(result.schedules.get(c) or {})[1].items():
@@ -247,7 +247,7 @@ def knob_rows(result) -> list[dict[str, Any]]:
 def control_laws(result) -> list[dict[str, str]]:
     """The control law of each controller as an equation, with its gains' units and sign conventions."""
     from ..results import split_knobs
-    from .plots import _gain_unit, loop_signal
+    from .schedule import _gain_unit, loop_signal
     sig, motor = loop_signal(result), bool(getattr(result, "is_motor", False))
     out = []
     for c in result.controllers:
