@@ -216,3 +216,35 @@ def test_designed_pid_keeps_its_margins_at_every_corner(plant):
                        robust=[g for _, g in corners])
     for k in ("Kp", "Ki", "K_pL", "w_hp"):
         assert np.isclose(float(one.gains[k][0, 0]), float(mg.gains[k][1, 0]), rtol=1e-9, atol=0), k
+
+
+@pytest.mark.parametrize("island", [33, 37, 2])
+def test_robust_search_finds_a_band_narrower_than_its_stride(monkeypatch, island):
+    """The robust crossover search screens every ROBUST_STRIDE-th of its candidates first; where the
+    robust crossovers form a band narrower than that (one candidate, between two screened ones, as
+    the pressure loop's crossing near omega_h makes it at a corner of heavy-load), it must still
+    find it (the screen alone gave up there and fell back to a near-zero gain). The feasibility is
+    stubbed: only candidate ``island`` of point 1 is robust, every candidate of point 0 is."""
+    from servo_design.design import pidtune as PT
+    n_pts, n_w = 2, 400
+    omega = np.broadcast_to(np.geomspace(0.1, 1e3, n_w), (n_pts, n_w))
+    lo_nom = np.array([300, 320])
+    targets = omega[np.arange(n_pts), lo_nom][:, None] * np.geomspace(1.0 / PT.ROBUST_SPAN, 1.0,
+                                                                       PT.ROBUST_CANDIDATES)[None, :]
+    cand = PT._grid_index(omega, targets)
+    robust_idx = cand[1, island]
+
+    def fake_evaluate(om, P, ph, specs, kind, sel, plant_poles, light=False, robust=(), target=None, **kw):
+        feas = np.ones(sel.shape, bool)
+        rows = np.arange(sel.shape[0])
+        # the point-1 rows: those whose omega row is ours (the search may pass a subset of rows)
+        is1 = np.array([P[r, 0] == 1.0 for r in rows])
+        feas[is1] = sel[is1] == robust_idx
+        return {"feas": feas}
+    monkeypatch.setattr(PT, "_evaluate", fake_evaluate)
+    P = np.stack([np.zeros(n_w), np.ones(n_w)]).astype(complex)
+    idx, found = PT._robust_band(omega, P, np.zeros((n_pts, n_w)), DesignSpecs(), 60.0, "pi", np.zeros((n_pts, 1)),
+                                 {}, (PT.RobustPlant(P, None, np.zeros((n_pts, 1))),), lo_nom, np.ones(n_pts, bool))
+    assert found.tolist() == [True, True]
+    assert idx[0] == cand[0, -1]                 # all robust: the highest
+    assert idx[1] == robust_idx                  # the island, between the screened candidates

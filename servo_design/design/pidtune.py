@@ -290,11 +290,9 @@ def tune_bisect(omega, P, specs: DesignSpecs, kind="pid", plant_poles=None, iter
         # nothing feasible: the least violation among 16 crossovers over the grid
         c16 = np.linspace(0, n_w - 1, 16).astype(int)
         plp = None if plant_poles is None else np.atleast_2d(plant_poles)[bad]
+        kw_bad = _rows_kw({k_: v_ for k_, v_ in kw.items() if k_ != "robust"}, bad, P.shape)
         ev2 = _evaluate(omega[bad], P[bad], ph[bad], specs, kind, np.broadcast_to(c16, (int(bad.sum()), 16)), plp,
-                        L_extra=None if L_extra is None else L_extra[bad], w_filter_max=w_filter_max, beta=beta,
-                        s_ctrl=None if s_ctrl is None else np.broadcast_to(s_ctrl, P.shape)[bad],
-                        cont=None if cont is None else (cont[0][bad], None if cont[1] is None else cont[1][bad]),
-                        clamp=clamp, robust=tuple(rp.rows(bad) for rp in robust))
+                        robust=tuple(rp.rows(bad) for rp in robust), **kw_bad)
         k = np.argmin(ev2["viol"], axis=-1)
         rows = np.arange(k.size)
         Kp2, Ki2, Kd2, Tf2 = parallel_gains(ev2["K"][rows, k], ev2["wi"][rows, k], ev2["wd"][rows, k])
@@ -381,10 +379,32 @@ def _robust_band(omega, P, ph, specs, target, kind, plant_poles, kw, robust, lo_
     f = feasible(cand[:, coarse])
     any_c = np.any(f, axis=-1)
     top = coarse[np.where(any_c, coarse.size - 1 - np.argmax(f[:, ::-1], axis=-1), 0)]
+    miss = np.nonzero(~any_c)[0]
+    if miss.size:
+        # nothing robust on the coarse screen: the robust crossovers can be a band narrower than a
+        # stride (the pressure loop's crossing near omega_h decides at a corner); every candidate there
+        f_all = _evaluate(omega[miss], P[miss], ph[miss], specs, kind, cand[miss],
+                          None if plant_poles is None else np.atleast_2d(plant_poles)[miss], light=True,
+                          robust=tuple(rp.rows(miss) for rp in robust), target=target,
+                          **_rows_kw(kw, miss, P.shape))["feas"] & ok_nom[miss, None]
+        hit = np.any(f_all, axis=-1)
+        top[miss] = np.where(hit, ROBUST_CANDIDATES - 1 - np.argmax(f_all[:, ::-1], axis=-1), top[miss])
+        any_c[miss] = hit
     above = np.minimum(top[:, None] + np.arange(1, ROBUST_STRIDE)[None, :], ROBUST_CANDIDATES - 1)
     fa = feasible(np.take_along_axis(cand, above, axis=-1)) & any_c[:, None]
     best = np.where(np.any(fa, axis=-1), above[rows, above.shape[1] - 1 - np.argmax(fa[:, ::-1], axis=-1)], top)
     return cand[rows, best], any_c
+
+
+def _rows_kw(kw, rows, shape):
+    """The tuner's keyword arrays (:func:`_evaluate`) at the points ``rows`` of plants of ``shape``."""
+    out = dict(kw)
+    for k in ("L_extra", "s_ctrl"):
+        if out.get(k) is not None:
+            out[k] = np.broadcast_to(out[k], shape)[rows]
+    if out.get("cont") is not None:
+        out["cont"] = (out["cont"][0][rows], None if out["cont"][1] is None else out["cont"][1][rows])
+    return out
 
 
 def tune_batch(omega, P, specs: DesignSpecs, kind="pid", candidates=None, chunk=64, plant_poles=None):
