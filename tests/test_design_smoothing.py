@@ -123,3 +123,20 @@ def test_no_gain_changes_sign_between_neighbours(name, main_example):
             s = np.where(np.abs(v) < 1e-3 * top[k], 0.0, np.sign(v))
             flips = np.sum(s[1:, :] * s[:-1, :] < 0) + np.sum(s[:, 1:] * s[:, :-1] < 0)
             assert flips == 0, (name, method, k, np.round(v, 6).tolist())
+
+
+def test_closest_tiers_prefers_the_smallest_relative_miss():
+    """Where no candidate meets everything, the one closest to the specs wins: a loop 20 % short of
+    its bandwidth (miss 0.2) beats one overshooting four times the limit (miss 3.0), though the latter
+    meets the bandwidth; a candidate missing a margin comes last, whatever its step; one meeting
+    everything first."""
+    from servo_design.design.smoothing import closest_tiers
+    ok = np.array([[True], [True], [False], [True]])
+    full = np.array([[False], [False], [False], [True]])
+    pm = np.array([[70.0], [65.0], [89.0], [61.0]])
+    miss = np.array([[0.2], [3.0], [np.inf], [0.0]])
+    tier, score = closest_tiers(ok, full, pm, miss)
+    order = sorted(range(4), key=lambda k: (tier[k, 0], score[k, 0]))
+    assert order == [3, 0, 1, 2]
+    tier, score = closest_tiers(ok[:3], full[:3], pm[:3], miss[:3])
+    assert min(range(3), key=lambda k: (tier[k, 0], score[k, 0])) == 0

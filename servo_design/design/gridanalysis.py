@@ -222,7 +222,7 @@ def robust_ok(robust, mats_d, meas, specs, idx) -> np.ndarray:
 def _check_candidate(g: _GridData, mats, mats_d, meas, specs, idx, step_horizon=None, fast=None,
                      settling_limit=None, settling_band=0.02, robust=()):
     """Exact check of one candidate design at the points ``idx``:
-    (ok, okbw, full, pm, overshoot, okstep, bandwidth).
+    (ok, okbw, full, pm, overshoot, okstep, bandwidth, shortfall).
 
     ``ok``: stable with |PM|, |GM_dB| and Ms met (no tolerance), continuous and sampled;
     ``okbw``: also the bandwidth (+10 %); ``full``: also, with ``step_horizon`` [s], the
@@ -231,7 +231,9 @@ def _check_candidate(g: _GridData, mats, mats_d, meas, specs, idx, step_horizon=
     2 %, or less to leave room for the nonlinear plant). ``fast`` [s]: the span sampled densely.
     ``robust``: perturbed grids on which ``ok`` also needs the sampled margins (:func:`robust_ok`).
     ``okstep``: ``ok`` and the step specs met (the bandwidth perhaps not); ``bandwidth`` [rad/s] the
-    lower of the continuous and sampled loops'.
+    lower of the continuous and sampled loops'; ``shortfall``: how far the candidate is from
+    ``full``, the largest relative miss over the bandwidth, overshoot and settling targets
+    above (0 where ``full``; inf where not ``ok``).
     """
     sub = _subgrid(g, idx)
     k = idx.size
@@ -259,23 +261,33 @@ def _check_candidate(g: _GridData, mats, mats_d, meas, specs, idx, step_horizon=
     okbw = full.copy()
     ov = np.full(k, np.nan)
     step = np.zeros(k, bool)
+    miss = np.zeros(k)
+    if specs.bandwidth is not None:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            miss = np.maximum(miss, np.nan_to_num(1.1 * 2 * np.pi * specs.bandwidth / bw - 1.0, nan=np.inf))
     if step_horizon is not None and np.any(ok):
         # the step of every candidate keeping the margins, with or without the bandwidth: where none
-        # reaches the bandwidth, one meeting the step specs ranks first (:func:`smoothing.tiers`)
+        # reaches the bandwidth, the closest to the specs ranks first (:func:`smoothing.closest_tiers`)
         fig = _step_batch(sub, *(M_.reshape((M_.shape[0] * M_.shape[1],) + M_.shape[2:])[idx] for M_ in mats), meas,
                           np.broadcast_to(step_horizon, (k,)), None if fast is None else np.broadcast_to(fast, (k,)),
                           controlled=specs.controlled, band=settling_band)
         ov = np.where(ok, fig["overshoot"], np.nan)
         step = ok.copy()
-        if specs.overshoot is not None:
-            step &= fig["overshoot"] <= STEP_OVERSHOOT_SHARE * specs.overshoot
-        ts_max = specs.settling_time if specs.settling_time is not None else settling_limit
-        if ts_max is not None:
-            step &= fig["settling_time"] <= np.broadcast_to(ts_max, (k,))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if specs.overshoot is not None:
+                step &= fig["overshoot"] <= STEP_OVERSHOOT_SHARE * specs.overshoot
+                miss = np.maximum(miss, np.nan_to_num(fig["overshoot"] / (STEP_OVERSHOOT_SHARE * specs.overshoot)
+                                                      - 1.0, nan=np.inf))
+            ts_max = specs.settling_time if specs.settling_time is not None else settling_limit
+            if ts_max is not None:
+                step &= fig["settling_time"] <= np.broadcast_to(ts_max, (k,))
+                miss = np.maximum(miss, np.nan_to_num(fig["settling_time"] / np.broadcast_to(ts_max, (k,)) - 1.0,
+                                                      nan=np.inf))
         full &= step
     elif step_horizon is None:
         step = ok.copy()
-    return ok, okbw, full, pm, ov, step, bw
+    miss = np.where(full, 0.0, np.where(ok, np.maximum(miss, 0.0), np.inf))
+    return ok, okbw, full, pm, ov, step, bw, miss
 
 
 def _sequential_pick(n_cand, evaluate, N):
@@ -320,9 +332,7 @@ def _choose(n_cand, evaluate, shape, gains_of, neighbours=None):
     N = int(np.prod(shape))
     every = np.arange(N)
     masks = [evaluate(k, every) for k in range(n_cand)]
-    t = _sm.tiers(*(np.stack([m_[q] for m_ in masks]) for q in (0, 1, 2, 5)))
-    fb = _sm.fallback_score(t, np.stack([m_[4] for m_ in masks]), np.stack([m_[3] for m_ in masks]),
-                            np.stack([m_[6] for m_ in masks]))
+    t, fb = _sm.closest_tiers(*(np.stack([m_[q] for m_ in masks]) for q in (0, 2, 3, 7)))
     if neighbours is None:
         return _sm.smooth_pick(t, gains_of, shape, fallback=fb)
     if N != 1:

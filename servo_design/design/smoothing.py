@@ -7,8 +7,9 @@ zig-zag: neighbouring points settle on different candidates, and an interpolated
 controller between them is neither. Here the pick is a small labelling problem:
 
 * a candidate's *tier* at a point says how much of the check it passes (0 everything,
-  1 margins and bandwidth, 2 margins, 3 none); the best tier available at a point is
-  never given up for smoothness;
+  1 the margins, 2 not even those; :func:`closest_tiers`), and within tiers 1 and 2 a
+  fallback score ranks them (how far from the specs; the phase margin); the best tier
+  and score available at a point are never given up for smoothness;
 * among the candidates of that tier, the fewest gains whose sign differs from a
   neighbour's (a gain changes sign between neighbours only when every candidate of the
   tier requires it; gains below :data:`SIGN_FLOOR` of their largest |value| are ignored);
@@ -31,23 +32,19 @@ SIGN_FLOOR = 1e-3
 MAX_SWEEPS = 50
 
 
-def tiers(ok, okbw, full, okstep=None) -> np.ndarray:
-    """Tier per candidate and point from the check masks (n_cand, N): 0 best ... 3 none.
+def closest_tiers(ok, full, pm, shortfall) -> tuple[np.ndarray, np.ndarray]:
+    """Tiers and fallback scores (n_cand, N) ranking the candidates by how close they come to the specs.
 
-    With ``okstep`` (margins and the step specs met, the bandwidth perhaps not) the tiers are
-    0 everything, 1 margins and step (:data:`STEP_TIER`), 2 margins and bandwidth, 3 margins,
-    4 none: where no candidate reaches the bandwidth, the one meeting overshoot and settling is
-    the one the nonlinear plant has a chance with.
+    Tier 0: everything met; tier 1: the margins met (with the robustness corners), ranked by
+    ``shortfall``, the largest relative miss over bandwidth, overshoot and settling (a candidate
+    1.2 times too slow to settle beats one overshooting 4 times the limit, whichever spec that
+    is); tier 2: the margins missed, ranked by the largest phase margin. Lower ranks first.
     """
-    ok, okbw, full = (np.asarray(a, bool) for a in (ok, okbw, full))
-    if okstep is None:
-        return np.where(full, 0, np.where(okbw, 1, np.where(ok, 2, 3)))
-    okstep = np.asarray(okstep, bool)
-    return np.where(full, 0, np.where(okstep, STEP_TIER, np.where(okbw, 2, np.where(ok, 3, 4))))
-
-
-#: Tier of candidates meeting the margins and the step specs but not the bandwidth (:func:`tiers`).
-STEP_TIER = 1
+    ok, full = np.asarray(ok, bool), np.asarray(full, bool)
+    tier = np.where(full, 0, np.where(ok, 1, 2))
+    pm = np.where(np.isfinite(pm), pm, -1e6)
+    score = np.where(tier == 0, 0.0, np.where(tier == 1, np.nan_to_num(shortfall, posinf=1e6), -pm))
+    return tier, score
 
 
 def grid_neighbours(shape) -> list[list[int]]:
@@ -65,25 +62,9 @@ def _sign(v, floor):
     return np.where(np.abs(v) < floor, 0.0, np.sign(v))
 
 
-def fallback_score(tier, overshoot, pm, bandwidth=None) -> np.ndarray:
-    """Rank within a tier short of everything (as before smoothing): in tier 1 the least step
-    overshoot, in tiers 2 and 3 the largest phase margin; 0 in tier 0 (arrays of one shape).
-
-    With ``bandwidth`` (the five tiers of :func:`tiers` with ``okstep``): in tier 1 the largest
-    bandwidth (the closest to its spec), in tier 2 the least overshoot, below the largest phase margin.
-    """
-    tier = np.asarray(tier)
-    ov = np.where(np.isfinite(overshoot), overshoot, 1e6)
-    pm = np.where(np.isfinite(pm), pm, -1e6)
-    if bandwidth is None:
-        return np.where(tier == 0, 0.0, np.where(tier == 1, ov, -pm))
-    bw = np.where(np.isfinite(bandwidth), bandwidth, -1e6)
-    return np.where(tier == 0, 0.0, np.where(tier == STEP_TIER, -bw, np.where(tier == 2, ov, -pm)))
-
-
 def point_costs(tier, cand_gains: dict, neighbour_gains, fallback=None) -> np.ndarray:
     """Lexicographic cost rows ``(tier, fallback, sign changes, distance, order)`` of each candidate
-    at one point (``fallback``: :func:`fallback_score`, default 0).
+    at one point (``fallback``: the score of :func:`closest_tiers`, default 0).
 
     Parameters
     ----------
@@ -141,7 +122,7 @@ def smooth_pick(tier, gains_of, shape, order=None, fallback=None) -> np.ndarray:
     order : sequence of int, optional
         Preference order of the candidates (default 0, 1, ...).
     fallback : ndarray (n_cand, N), optional
-        :func:`fallback_score` of every candidate at every point.
+        the score of :func:`closest_tiers` of every candidate at every point.
 
     Returns
     -------
