@@ -278,11 +278,14 @@ class RunResult:
                     s["key"] in lk or "stability" in lk for lk in (loop_keys(d) for _, d in entries))
                 specs.append({**s, "worst": v, "worst_index": i, "met": met})
             worst = worst_point(entries)
-            from .verdict import category_counts
+            from .verdict import category_counts, nonlinear_rows
+            spec_si = ((self.parameters or {}).get("design") or {}).get("specs") or {}
             rows.append({"controller": c, "label": CONTROLLER_LABELS.get(c, c), "n_points": len(entries),
                          "n_pass": n_pass, "specs": specs, "worst_index": worst,
                          "categories": category_counts([(p.index, d) for p, d in entries]),
-                         "robust_worst": robust_worst(entries)})
+                         "robust_worst": robust_worst(entries),
+                         "nonlinear": nonlinear_rows([r for r in self.verification_runs if r.controller == c],
+                                                     spec_si, self.is_motor)})
         return rows
 
     def to_json(self) -> dict[str, Any]:
@@ -308,7 +311,7 @@ class RunResult:
             "operating_points": [dict(point_json(p), frequency_check=checks.get(p.index)) for p in self.points],
             "summary": [{"controller": r["controller"], "n_points": r["n_points"], "n_pass": r["n_pass"],
                          "worst_index": r["worst_index"], "categories": r["categories"],
-                         "robust_worst": r["robust_worst"],
+                         "robust_worst": r["robust_worst"], "nonlinear": r["nonlinear"],
                          "specs": [{"key": s["key"], "worst": s["worst"], "worst_index": s["worst_index"],
                                     "met": s["met"]} for s in r["specs"]]} for r in self.summary()],
             "between_points": self.between_points,

@@ -355,6 +355,73 @@ def category_counts(entries) -> dict[str, dict[str, Any]]:
     return out
 
 
+#: Rows of the nonlinear spec table per scenario kind: (metric key, label, display kind, words of its
+#: failure texts in :func:`run_failures`, e.g. ": peak deviation", not the recovery text's "of the peak deviation").
+#: Display kinds: "pct" (percent), "s" (seconds), "rel" (percent of the step), "dev" (the controlled
+#: signal's display unit).
+_NONLINEAR_ROWS = {
+    "step": (("overshoot_pct", "overshoot", "pct", ("overshoot",)),
+             ("settling_time_s", "settling time (2 %)", "s", ("settling time", "did not settle")),
+             ("steady_error", "steady error", "rel", ("steady error",))),
+    "load_step": (("load_peak_deviation", "peak deviation", "dev", (": peak deviation",)),
+                  ("load_recovery_time_s", "recovery time", "s", ("recovery time", "did not recover"))),
+}
+
+
+def nonlinear_rows(runs, specs: dict, motor: bool = False) -> list[dict[str, Any]]:
+    """Per scenario and spec'd metric, the worst over the grid points of one controller's nonlinear runs.
+
+    ``runs``: its :class:`~servo_design.results.VerificationRun` at the grid points; ``specs``: the
+    resolved ``design.specs`` (SI). Each row: ``scenario`` (label), ``key``, ``label``, ``target`` and
+    ``unit`` (display; target None without a spec), ``worst`` (display; inf: did not settle or
+    recover), ``worst_index`` and ``met`` (no run failed that item: the verdict's own texts).
+    """
+    from .sim.scenarios import SIGNAL_DISPLAY
+    rows: list[dict[str, Any]] = []
+    for label in dict.fromkeys(r.label for r in runs):
+        own = [r for r in runs if r.label == label]
+        kind = "step" if own[0].scenario in STEP_TYPES else own[0].scenario
+        for key, name, disp, words in _NONLINEAR_ROWS.get(kind, ()):
+            unit, k = {"pct": ("%", 1.0), "s": ("s", 1.0), "rel": ("% of the step", 100.0)}.get(
+                disp, SIGNAL_DISPLAY.get(own[0].signal, (("", 1.0),) * 2)[bool(motor)])
+            vals = [(_display_value(r.metrics, key), r.point) for r in own]
+            vals = [(v * k if math.isfinite(v) else v, i) for v, i in vals if v is not None]
+            worst, idx = max(vals, key=lambda vi: (vi[0], -vi[1])) if vals else (None, None)
+            target = _nonlinear_target(key, specs)
+            met = not any(any(w in f.get("text", "") for w in words) for r in own for f in (r.failures or []))
+            rows.append({"scenario": label, "key": key, "label": name, "unit": unit, "worst": worst,
+                         "worst_index": idx, "target": None if target is None else target * k, "met": met})
+    return rows
+
+
+def _display_value(m: dict, key: str) -> float | None:
+    """A run's metric for the nonlinear table (SI); a time that never came is inf."""
+    if key == "steady_error":
+        err, size = _num(m.get("steady_state_error")), _num(m.get("step_size"))
+        return abs(err) / size if err is not None and size else None
+    if key in ("settling_time_s", "load_recovery_time_s") and key in m:
+        v = _num(m.get(key))
+        return math.inf if v is None else v
+    v = _num(m.get(key))
+    return abs(v) if v is not None else None
+
+
+def _nonlinear_target(key: str, specs: dict) -> float | None:
+    """The spec of a nonlinear table row (SI; overshoot in percent), None if not set."""
+    if key == "overshoot_pct":
+        return None if specs.get("overshoot") is None else 100.0 * specs["overshoot"]
+    if key == "settling_time_s":
+        return specs.get("settling_time")
+    if key == "steady_error":
+        return specs.get("steady_state_error")
+    if key == "load_peak_deviation":
+        return specs.get("load_step_deviation")
+    if key == "load_recovery_time_s":
+        rec = specs.get("load_step_recovery")
+        return rec if rec is not None else specs.get("settling_time")
+    return None
+
+
 def assemble(points, controllers, runs, midpoints, between, grid_shape, refined_label, extra=None) -> None:
     """Set the whole verdict of every (controller, grid point): ``meets_specs``, ``failed_specs``,
     ``failures`` and the per-scenario ``scenarios`` of each :class:`~servo_design.results.DesignEntry`.

@@ -14,7 +14,7 @@ from .config import DEFAULT_SCENARIO_S, MAX_SIM_SAMPLES, MAX_STEP_HORIZON_S
 from .results import (CONTROLLER_LABELS, LoopData, MidpointRun, PointEntry, ScenarioTrace, VerificationRun,
                       num_or_none, unique)
 from .design.specs import LOAD_RECOVERY_BAND
-from .verdict import Failure, neighbours, required_horizon, run_failures, trace_checks
+from .verdict import STEP_TYPES, Failure, neighbours, required_horizon, run_failures, trace_checks
 from .sim.scenarios import REFERENCE_STEPS, jsonable, scenario_kwargs, scenario_for, scenario_label
 
 
@@ -91,6 +91,8 @@ def judged_runs(plant, ctrl, scenarios, p: PointEntry, loop: LoopData | None, c:
                                 sensor=sensor, signal=specs_obj.controlled, horizon=h,
                                 recovery_band=specs_obj.load_step_recovery_band)
             label = tr.label if trace_label else scenario_label(sc, plant.is_motor)
+            if sc.get("type") in STEP_TYPES and sc.get("size"):
+                tr.metrics["step_size"] = abs(float(sc["size"]))    # the steady error's reference [SI]
             fails = judge(tr.metrics, sc, label, specs_obj, h, where, plant)
         except Exception as exc:
             yield sc, None, None, exc

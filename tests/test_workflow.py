@@ -474,3 +474,39 @@ def test_summary_gives_the_largest_sensitivity_peak(done):
         if v > limit:
             assert spec["met"] is False
     assert "Sensitivity peak Ms" in (out / "report.html").read_text(encoding="utf-8")
+
+
+def test_summary_gives_the_worst_nonlinear_run_per_spec(done):
+    """summary[].nonlinear: per scenario and spec'd metric the worst value over the grid points'
+    verification runs (percent, seconds, percent of the step; inf where a run did not settle), and
+    'met' false exactly where some run's failure names that item; page 1 prints the table."""
+    _, out = done
+    doc = json.loads((out / "results.json").read_text())
+    specs = doc["parameters"]["design"]["specs"]
+    for row in doc["summary"]:
+        runs = [v for v in doc["verification"] if v["controller"] == row["controller"]]
+        assert row["nonlinear"], row["controller"]
+        for nr in row["nonlinear"]:
+            own = [v for v in runs if v["label"] == nr["scenario"]]
+            m = [v["metrics"] for v in own]
+            if nr["key"] == "overshoot_pct":
+                vals, target = [x["overshoot_pct"] for x in m], 100 * specs["overshoot"]
+                words = ("overshoot",)
+            elif nr["key"] == "settling_time_s":
+                vals = [math.inf if x["settling_time_s"] is None else x["settling_time_s"] for x in m]
+                target, words = specs["settling_time"], ("settling time", "did not settle")
+            elif nr["key"] == "steady_error":
+                vals = [100 * abs(x["steady_state_error"]) / x["step_size"] for x in m]
+                target, words = 100 * specs["steady_state_error"], ("steady error",)
+            elif nr["key"] == "load_recovery_time_s":
+                vals = [math.inf if x["load_recovery_time_s"] is None else x["load_recovery_time_s"] for x in m]
+                target, words = specs["load_step_recovery"] or specs["settling_time"], ("recovery time", "did not recover")
+            else:
+                continue
+            worst = max(vals)
+            got = math.inf if nr["worst"] is None else nr["worst"]     # JSON writes inf as null
+            assert got == pytest.approx(worst, rel=1e-12), nr
+            assert nr["target"] == pytest.approx(target, rel=1e-12)
+            failed = any(any(w in f for w in words) for v in own for f in v["failures"])
+            assert nr["met"] == (not failed), nr
+    assert "Specification (nonlinear runs, scheduled controller)" in (out / "report.html").read_text(encoding="utf-8")

@@ -31,6 +31,7 @@ def _env() -> jinja2.Environment:
     env.filters["clabel"] = lambda c: CONTROLLER_LABELS.get(c, c)
     env.filters["unit"] = unit_text
     env.filters["abbr"] = lambda keys: " ".join(SPEC_ABBR.get(k, k) for k in keys)
+    env.globals["inf"] = float("inf")
     return env
 
 
