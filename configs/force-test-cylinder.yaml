@@ -65,6 +65,9 @@ design:
   loop: force
   measured: [F_L, p_A, p_B]       # load cell and pressure transducers
   sample_time: 0.5 ms
+  # The PI force loop (robust over design.robustness) meets every linear spec at all 4 points,
+  # but the nonlinear 2 kN force step overshoots 8-10 % (spec 5 %) and settles in 0.22-0.28 s
+  # (spec 0.2 s): the verdict judges that, so it fails at every point.
   controllers: [pid]
   specs:
     phase_margin: 60 deg

@@ -62,6 +62,9 @@ design:
   loop: velocity
   measured: [v_p, p_A, p_B]      # tachometer and two pressure transducers
   sample_time: 1 ms
+  # The PI speed loop (robust over design.robustness) meets the whole verdict at 1 of 3 points:
+  # at the other two only its strong integral is robust, and the speed step overshoots 6-11 %
+  # (spec 5 %).
   controllers: [pid]
   specs:
     phase_margin: 60 deg

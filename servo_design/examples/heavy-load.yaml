@@ -72,6 +72,10 @@ design:
   sample_time: 2 ms
   # lqi is left out: it meets the whole verdict at 1 of 15 points (the nonlinear 10 mm step,
   # judged over 2.4 s, overshoots or settles late). Add it back to compare: [pid, lqi]
+  # The PID (robust over design.robustness) meets the whole verdict at 12 of 15 points. At #1
+  # and #7 (20 kN) the nonlinear 20 kN load step does not recover within 2.4 s: the weak
+  # integral that keeps the 10 mm step within 5 % is too slow for it, the strong one
+  # overshoots 20 %; at #2 (100 mm, 60 kN) the robust loop reaches 0.83 Hz (spec 1 Hz).
   controllers: [pid]
   specs:
     phase_margin: 60 deg

@@ -70,6 +70,8 @@ design:
   loop: position
   measured: [x_p, p_A, p_B]
   sample_time: 1 ms
+  # The PID (robust over design.robustness) meets the whole verdict at 2 of 3 points; at the
+  # third it reaches 1.93 Hz (spec 2 Hz) and the nonlinear 30 mm step settles in 0.53 s (0.5 s).
   controllers: [pid]
   specs:
     phase_margin: 60 deg

@@ -72,6 +72,9 @@ design:
   # closed-loop bandwidth is 2.0-2.1 Hz against the 10 Hz asked at every point (continuous and
   # sampled), and its phase margin falls to 53-54 deg at the robustness corner E' x 1.3, m x 0.8,
   # f_v x 0.8. Add it back to compare: [pid, lqi]
+  # The PID (robust over design.robustness) meets the whole verdict at none of the 15 points:
+  # robust, it reaches 8.4-9.5 Hz (spec 10 Hz) where its step keeps within 5 %, and where only
+  # the strong integral is robust (#6, #8) it overshoots 16-19 %.
   controllers: [pid]
   specs:
     phase_margin: 60 deg
