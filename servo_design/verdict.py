@@ -374,7 +374,8 @@ def nonlinear_rows(runs, specs: dict, motor: bool = False) -> list[dict[str, Any
     ``runs``: its :class:`~servo_design.results.VerificationRun` at the grid points; ``specs``: the
     resolved ``design.specs`` (SI). Each row: ``scenario`` (label), ``key``, ``label``, ``target`` and
     ``unit`` (display; target None without a spec), ``worst`` (display; inf: did not settle or
-    recover), ``worst_index`` and ``met`` (no run failed that item: the verdict's own texts).
+    recover), ``worst_index`` (the first such point), ``within`` (that run's length after its event [s],
+    where ``worst`` is inf) and ``met`` (no run failed that item: the verdict's own texts).
     """
     from .sim.scenarios import SIGNAL_DISPLAY
     rows: list[dict[str, Any]] = []
@@ -389,8 +390,10 @@ def nonlinear_rows(runs, specs: dict, motor: bool = False) -> list[dict[str, Any
             worst, idx = max(vals, key=lambda vi: (vi[0], -vi[1])) if vals else (None, None)
             target = _nonlinear_target(key, specs)
             met = not any(any(w in f.get("text", "") for w in words) for r in own for f in (r.failures or []))
+            within = next((_num(r.metrics.get("horizon_s")) for r in own if r.point == idx), None)
             rows.append({"scenario": label, "key": key, "label": name, "unit": unit, "worst": worst,
-                         "worst_index": idx, "target": None if target is None else target * k, "met": met})
+                         "worst_index": idx, "target": None if target is None else target * k, "met": met,
+                         "within": within if worst is not None and not math.isfinite(worst) else None})
     return rows
 
 

@@ -77,6 +77,10 @@ def _nonfinite_summary(paths: list[str]) -> list[str]:
                    "; check that design's gains")
             out.append(f"The {ctrl} design's {name} is infinite or undefined at {n} grid point{'s' if n > 1 else ''}"
                        f"{why}. results.json holds null there and the report n/a.")
+        elif key == "summary[*].nonlinear[*].worst":
+            out.append(f"results.json: summary[].nonlinear[].worst is null in {n} row{'s' if n > 1 else ''}: the "
+                       f"worst run there did not settle or recover before it ended (page 1 says 'not within t s', "
+                       f"with the run's length; its verdict names it).")
         else:
             out.append(f"results.json: {key} is not a finite number (NaN or infinite) at {n} "
                        f"place{'s' if n > 1 else ''} and is written as null; the report shows n/a there.")
