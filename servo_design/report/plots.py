@@ -36,7 +36,9 @@ def figure_jobs(result) -> list[tuple]:
              "Each cell is a grid point; green: all specs met, red: at least one spec failed "
              "(the number counts the failed items: each spec of the linear and sampled loops, of every "
              "scenario on the nonlinear plant, every robustness corner item and every failing neighbouring "
-             "midpoint of the schedule, as listed in the point's failures). The black frame marks the worst point (page 1: the most failed categories, then how far its worst item is off the spec, then the most items), not necessarily the largest number.",
+             "midpoint of the schedule, as listed in the point's failures). The black frame marks the worst "
+             "point (page 1: the most failed categories, then how far its worst item is off the spec, then "
+             "the most items), not necessarily the largest number.",
              None,
              fig_pass_fail, ())]
     if result.curves is not None:
