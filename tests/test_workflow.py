@@ -496,7 +496,7 @@ def test_summary_gives_the_worst_nonlinear_run_per_spec(done):
                 vals = [math.inf if x["settling_time_s"] is None else x["settling_time_s"] for x in m]
                 target, words = specs["settling_time"], ("settling time", "did not settle")
             elif nr["key"] == "steady_error":
-                vals = [100 * abs(x["steady_state_error"]) / x["step_size"] for x in m]
+                vals = [100 * abs(x["steady_state_error"]) / x["step_size"] for x in m if x.get("step_size")]
                 target, words = 100 * specs["steady_state_error"], ("steady error",)
             elif nr["key"] == "load_recovery_time_s":
                 vals = [math.inf if x["load_recovery_time_s"] is None else x["load_recovery_time_s"] for x in m]
@@ -506,7 +506,10 @@ def test_summary_gives_the_worst_nonlinear_run_per_spec(done):
             worst = max(vals)
             got = math.inf if nr["worst"] is None else nr["worst"]     # JSON writes inf as null
             assert got == pytest.approx(worst, rel=1e-12), nr
-            assert nr["target"] == pytest.approx(target, rel=1e-12)
+            if target is None:                       # no spec (e.g. no settling time asked)
+                assert nr["target"] is None, nr
+            else:
+                assert nr["target"] == pytest.approx(target, rel=1e-12)
             failed = any(any(w in f for w in words) for v in own for f in v["failures"])
             assert nr["met"] == (not failed), nr
     assert "Specification (nonlinear runs, scheduled controller)" in (out / "report.html").read_text(encoding="utf-8")
