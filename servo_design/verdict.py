@@ -455,6 +455,10 @@ def assemble(points, controllers, runs, midpoints, between, grid_shape, refined_
     for c in controllers:
         for item in (between.get(c) or {}).get("points", []):
             ab = tuple(item["refined_index"])
+            if all(a % 2 == 0 for a in ab):
+                # a grid point of the refined grid: the schedule is its own design there, which its
+                # linear and sampled items judge already (not a between-point failure)
+                continue
             where = refined_label(ab)
             fs = [Failure("schedule", f"schedule: linear at {where}: {t}", _severity_of_text(t))
                   for t in item["failures"]]

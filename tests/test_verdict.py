@@ -227,12 +227,16 @@ def test_one_verdict_over_every_category():
                                        "deg at 3 Hz)"])
     nl = vd.Failure("nonlinear", "nonlinear step: overshoot 7.0 % > 5.0 %", 1.4).as_dict()
     runs = [VerificationRun(0, "pid", "step", "step", {}), VerificationRun(1, "pid", "step", "step", {}, failures=[nl])]
-    between = {"pid": {"points": [{"refined_index": [2, 0], "failures": ["scheduled pid: closed loop unstable"]}]}}
+    # a failure at the midpoint (1, 0) counts against both neighbours; one at the grid point (2, 0) of the
+    # refined grid does not count (the schedule is that point's own design there, judged by its own items)
+    between = {"pid": {"points": [{"refined_index": [1, 0], "failures": ["scheduled pid: closed loop unstable"]},
+                                  {"refined_index": [2, 0], "failures": ["scheduled pid: bandwidth 1 Hz < 2 Hz"]}]}}
     rob = {(0, "pid"): [vd.Failure("robustness", "robustness: PM 41 deg at E' x 0.7")]}
     vd.assemble(points, ["pid"], runs, [], between, (2, 1), lambda ab: "x_p = 200.0 mm", extra=rob)
     d0, d1 = points[0].designs["pid"], points[1].designs["pid"]
-    assert [f["category"] for f in d0.failures] == ["sampled", "robustness"]
+    assert [f["category"] for f in d0.failures] == ["sampled", "robustness", "schedule"]
     assert [f["category"] for f in d1.failures] == ["nonlinear", "schedule"]
+    assert not any("bandwidth 1 Hz" in t for t in d0.failed_specs + d1.failed_specs)
     assert d1.failed_specs[1] == "schedule: linear at x_p = 200.0 mm: scheduled pid: closed loop unstable"
     assert d1.scenarios == [{"scenario": "step", "label": "step", "met": False, "failures": [nl["text"]]}]
     assert not d0.meets_specs and not d1.meets_specs

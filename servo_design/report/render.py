@@ -166,7 +166,7 @@ def build_context(result, figures) -> dict[str, Any]:
         "r": result,
         "summary": result.summary(),
         "categories": [("linear", "Linear loop"), ("sampled", "Sampled loop"), ("nonlinear", "Nonlinear runs"),
-                       ("robustness", "Robustness"), ("schedule", "Schedule on the refined grid")],
+                       ("robustness", "Robustness"), ("schedule", "Schedule between grid points")],
         "fig": secs,
         "details": details,
         "param_groups": groups,
