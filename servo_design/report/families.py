@@ -65,9 +65,11 @@ def _collections(ax, curves, fail_mask, colors, styles, lw=1.0):
                                          linestyles=[styles[k] for k in bad], linewidths=lw + 0.3, zorder=4))
 
 
-def _key(fig, result, rect, n_fail: int, markers: bool = False, n_all: int | None = None) -> None:
+def _key(fig, result, rect, n_fail: int, markers: bool = False, n_all: int | None = None, failing=(),
+         steps: bool = False) -> None:
     """The colour bar of x_p (ticks at the grid positions) and the legend of the loads and of failing
-    (``n_fail`` of the ``n_all`` points drawn; all failing: said in words, no outline)."""
+    (``n_fail`` of the ``n_all`` points drawn, ``failing`` their indices; all failing: said in words,
+    no outline); ``steps``: also the step figure's spec lines."""
     from matplotlib.colors import BoundaryNorm, ListedColormap
     from matplotlib.cm import ScalarMappable
     from matplotlib.lines import Line2D
@@ -91,7 +93,14 @@ def _key(fig, result, rect, n_fail: int, markers: bool = False, n_all: int | Non
     if n_all is not None and n_fail == n_all and n_all > 0:
         handles.append(Line2D([], [], lw=0, label=f"every point ({n_all}) fails\nthe verdict"))
     else:
-        handles.append(Line2D([], [], color=FAIL, lw=3.5, alpha=0.6, label=f"fails the verdict ({n_fail})"))
+        which = ", ".join(f"#{k}" for k in list(failing)[:6]) + (", ..." if len(failing) > 6 else "")
+        handles.append(Line2D([], [], color=FAIL, lw=3.5, alpha=0.6,
+                              label=f"fails the verdict ({n_fail})" + (f":\n{which}" if which else "")))
+    if steps:
+        from matplotlib.patches import Patch
+        handles += [Line2D([], [], color="#d62728", lw=0.8, ls="--", label="overshoot limit"),
+                    Line2D([], [], color="#2ca02c", lw=0.8, ls="--", label="settling-time spec"),
+                    Patch(color="#2ca02c", alpha=0.18, lw=0, label="2 % band after it")]
     fig.legend(handles=handles, loc="upper right", bbox_to_anchor=(1.0 - 0.02, rect[1] - 0.02), fontsize=6.5,
                frameon=False, handlelength=2.6)
 
@@ -127,7 +136,7 @@ def fig_family_bode(result, c):
     ap.set_xlabel("frequency [Hz]")
     am.set_title(f"{clabel(c)}: loop L at all {len(mem)} grid points")
     _adjust(fig, l=0.65, r=1.6, b=0.45, t=0.3, hspace=0.08)
-    _key(fig, result, _fig_key_layout(fig), sum(fail), n_all=len(fail))
+    _key(fig, result, _fig_key_layout(fig), sum(fail), n_all=len(fail), failing=[m[0].index for m in mem if m[2]])
     return fig
 
 
@@ -158,7 +167,8 @@ def fig_family_locus(result, c):
                     mfc=col, mec=FAIL if bad else col, mew=1.0 if bad else 0.5, zorder=6 if bad else 5)
     locus_views(af, az, full, dom, f"{clabel(c)}: root loci, full view", "dominant poles (markers: k = 1)")
     _adjust(fig, l=0.6, r=1.6, b=0.5, t=0.3, wspace=0.35)
-    _key(fig, result, _fig_key_layout(fig), sum(m[2] for m in mem), markers=True, n_all=len(mem))
+    _key(fig, result, _fig_key_layout(fig), sum(m[2] for m in mem), markers=True, n_all=len(mem),
+         failing=[m[0].index for m in mem if m[2]])
     return fig
 
 
@@ -207,5 +217,6 @@ def fig_family_steps(result, c):
         ax.set_title(title)
     al.set_ylabel("output / step size [-]")
     _adjust(fig, l=0.6, r=1.6, b=0.5, t=0.3, wspace=0.25)
-    _key(fig, result, _fig_key_layout(fig), sum(fail), n_all=len(fail))
+    _key(fig, result, _fig_key_layout(fig), sum(fail), n_all=len(fail), failing=[m[0].index for m in mem if m[2]],
+         steps=True)
     return fig
