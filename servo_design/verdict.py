@@ -297,7 +297,7 @@ def _load_failures(m, specs, horizon, pre, cat, unit) -> list[Failure]:
     if specs.load_step_deviation is not None and peak is not None and not (peak <= specs.load_step_deviation):
         out.append(Failure(cat, pre + f"peak deviation {shown(peak * k, '>', specs.load_step_deviation * k, u)}",
                            peak / specs.load_step_deviation))
-    limit = specs.load_step_recovery if specs.load_step_recovery is not None else specs.settling_time
+    limit = recovery_limit(specs.load_step_recovery, specs.settling_time)
     band = f"band {100 * specs.load_step_recovery_band:g} % of the peak deviation"
     if limit is not None and "load_recovery_time_s" in m:
         rec = _num(m.get("load_recovery_time_s"))
@@ -420,9 +420,13 @@ def _nonlinear_target(key: str, specs: dict) -> float | None:
     if key == "load_peak_deviation":
         return specs.get("load_step_deviation")
     if key == "load_recovery_time_s":
-        rec = specs.get("load_step_recovery")
-        return rec if rec is not None else specs.get("settling_time")
+        return recovery_limit(specs.get("load_step_recovery"), specs.get("settling_time"))
     return None
+
+
+def recovery_limit(load_step_recovery: float | None, settling_time: float | None) -> float | None:
+    """The load-step recovery spec [s]: ``design.specs.load_step_recovery``, else the settling time."""
+    return load_step_recovery if load_step_recovery is not None else settling_time
 
 
 def assemble(points, controllers, runs, midpoints, between, grid_shape, refined_label, extra=None) -> None:

@@ -113,6 +113,9 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
     with np.errstate(invalid="ignore", divide="ignore"):
         far = [float(np.nan_to_num(np.nanmean(np.abs(np.log(h.omega_h / g.omega_h))), nan=0.0)) for h in robust]
     robust = [robust[k] for k in np.argsort(far, kind="stable")[::-1]]
+    # independent tunings below (pressure-feedback multiples, candidates) in forked processes on a
+    # large enough problem
+    workers = design_workers() if N * (1 + len(robust)) >= PARALLEL_MIN_PLANTS else 1
     rob_ss = [_scaled_plant(h, (specs.controlled,) + pl_sig) for h in robust]
     rob_modal = [_modal(A_, B_) for A_, B_, _ in rob_ss]
     # the robustness corners' resonances lie off the nominal grid: tune on the union of the grids
@@ -253,8 +256,7 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
             close_pressure_loop(k_pl * f_)
             r_ = tune(None, tspecs.phase_margin, np.arange(N))
             return np.where(r_["feasible"], np.asarray(r_["wc"], float), -np.inf)
-        # independent tunings: in forked processes on a large enough problem (each closes its own loop)
-        workers = design_workers() if N * (1 + len(robust)) >= PARALLEL_MIN_PLANTS else 1
+        # each worker closes its own loop
         for f_, wc_ in zip(ROBUST_PF_FACTORS, map_forked(robust_crossover, ROBUST_PF_FACTORS, workers)):
             better = wc_ > best_wc
             best_k, best_wc = np.where(better, k_pl * f_, best_k), np.where(better, wc_, best_wc)
@@ -286,14 +288,14 @@ def _pid_grid(g: _GridData, specs, kind, discretization, pressure_feedback="auto
                                 robust=robust)
     everywhere = np.arange(N)
     checked = {}
-    if N * (1 + len(robust)) >= PARALLEL_MIN_PLANTS:
-        # every candidate is checked at every point (:func:`_choose`): independent work, spread over
-        # processes (the same computations, so the same numbers)
-        def tune_and_check(k):
-            cd = candidate(betas[k])
-            return cd, check(cd, everywhere)
-        for k, (cd, m_) in enumerate(map_forked(tune_and_check, range(len(betas)), design_workers())):
-            cands[k], checked[k] = cd, m_
+
+    def tune_and_check(k):
+        cd = candidate(betas[k])
+        return cd, check(cd, everywhere)
+    # every candidate is checked at every point (:func:`_choose`): independent work (spread over the
+    # workers; the same computations, so the same numbers)
+    for k, (cd, m_) in enumerate(map_forked(tune_and_check, range(len(betas)), workers)):
+        cands[k], checked[k] = cd, m_
 
     def evaluate(k, idx):
         if k not in cands:
